@@ -78,7 +78,7 @@ class PathGeometry:
     """A polyline reference path with arc length (points (N, 2), N ≥ 2, m).
 
     Consecutive duplicate points are dropped. Curvature at a point is estimated from the
-    heading change over `curvature_window_m` of arc length centred on it.
+    heading change over about `curvature_window_m` of arc length centred on it.
 
     Raises:
         ValueError: fewer than two distinct points, or a non-finite coordinate.
@@ -155,14 +155,20 @@ class PathGeometry:
         return float(self.headings_rad[self._segment_at(min(max(s_m, 0.0), self.length_m))])
 
     def curvature_at(self, s_m: float) -> float:
-        """Signed curvature (1/m, left turns positive) around arc length `s_m`."""
+        """Signed curvature (1/m, left turns positive) around arc length `s_m`: the heading
+        change between the segments `curvature_window_m` apart, over their midpoints' distance
+        (at least the neighbouring segments, so a coarse polyline still shows its corners)."""
         half = 0.5 * self.curvature_window_m
-        s0 = max(0.0, s_m - half)
-        s1 = min(self.length_m, s_m + half)
-        if s1 - s0 <= 1e-9:
+        last = self.segment_lengths_m.shape[0] - 1
+        seg0, seg1 = self._segment_at(s_m - half), self._segment_at(s_m + half)
+        if seg0 == seg1:
+            seg0, seg1 = max(seg0 - 1, 0), min(seg1 + 1, last)
+        if seg0 == seg1:
             return 0.0
-        turn = math.remainder(self.heading_at(s1) - self.heading_at(s0), math.tau)
-        return turn / (s1 - s0)
+        mid0 = self.s_m[seg0] + 0.5 * self.segment_lengths_m[seg0]
+        mid1 = self.s_m[seg1] + 0.5 * self.segment_lengths_m[seg1]
+        turn = math.remainder(self.headings_rad[seg1] - self.headings_rad[seg0], math.tau)
+        return float(turn / (mid1 - mid0))
 
     def max_curvature_between(self, s0_m: float, s1_m: float, step_m: float = 0.25) -> float:
         """Largest |curvature| (1/m) sampled between two arc lengths."""
