@@ -157,12 +157,9 @@ class PathGeometry:
     def curvature_at(self, s_m: float) -> float:
         """Signed curvature (1/m, left turns positive) around arc length `s_m`: the heading
         change between the segments `curvature_window_m` apart, over their midpoints' distance
-        (at least the neighbouring segments, so a coarse polyline still shows its corners)."""
+        (zero inside one straight segment)."""
         half = 0.5 * self.curvature_window_m
-        last = self.segment_lengths_m.shape[0] - 1
         seg0, seg1 = self._segment_at(s_m - half), self._segment_at(s_m + half)
-        if seg0 == seg1:
-            seg0, seg1 = max(seg0 - 1, 0), min(seg1 + 1, last)
         if seg0 == seg1:
             return 0.0
         mid0 = self.s_m[seg0] + 0.5 * self.segment_lengths_m[seg0]
