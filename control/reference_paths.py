@@ -1,7 +1,8 @@
 """Reference paths for tracker tests, the bench's `straight` and `track` scenarios and the
 tracker benchmark: straight lines, arcs, a lane change, a figure eight, and their joins.
 
-Every builder returns points (N, 2) in metres, sampled every `step_m` of arc length, starting
+Every builder returns points (N, 2) in metres, about every `step_m` of arc length (the lane
+change every `step_m` of forward travel, so its gaps reach ~1.07 × `step_m`), starting
 at `start` = (x, y, heading) — so pieces chain with `chain()` into one continuous path whose
 heading never jumps.
 """
