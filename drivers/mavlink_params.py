@@ -79,6 +79,11 @@ SECTION_PREFIXES: dict[str, str] = {
     "metrics": "MET",
     "bench": "BENCH",
     "mavlink": "MAV",
+    "control": "CTL",
+    "control.localisation": "LCLZ",
+    "control.pure_pursuit": "PP",
+    "control.rhec": "RHEC",
+    "sim.vehicle": "SIMV",
 }
 
 #: Word abbreviations used when an id would be longer than 16 characters.

@@ -28,6 +28,7 @@ from safety.stop_latch import StopLatch
 from safety.stop_timeline import StopTimeline
 from safety.watchdog import Action, Check, Failsafe, Rule, Watchdog, WatchdogEvent
 from safety.zones import failsafe_area
+from swagbot_hw.autopilot import Autopilot
 from swagbot_hw.config import SwagbotConfig
 from swagbot_hw.messages import (
     Battery,
@@ -98,6 +99,7 @@ class Controller:
         self.vehicle = SimpleVehicle()
         self.mission = self.bus.declare("mission", Mission, None)
         self.manual_input = self.bus.declare("manual_input", ManualInput, None)
+        self.autopilot = self._make_autopilot()
         self.gcs = self._make_gcs()
         self.watchdog = Watchdog(self._watchdog_rules(), self.latch, self._announce)
         steps = {
@@ -129,7 +131,7 @@ class Controller:
         if config.gnss.enabled:
             from drivers.gnss_nmea import GnssEpoch, build_gnss
 
-            gnss = self.bus.declare("gnss", GnssEpoch, config.gnss.rate_hz)
+            gnss = self.bus.declare("gnss", GnssEpoch, config.gnss.rate_hz, queue=True)
             self._add_source("gnss", build_gnss(config.gnss, gnss.publish, clock))
             self.health.add_topic(gnss, critical=False)
         if config.lidar.enabled:
@@ -171,7 +173,7 @@ class Controller:
         battery = self.bus.declare("battery", Battery, 10.0)
         estop = self.bus.declare("estop", EstopStatus, 50.0)
         weeder = self.bus.declare("weeder_status", WeederStatus, 10.0)
-        odometry = self.bus.declare("odometry", Twist, 100.0)
+        odometry = self.bus.declare("odometry", Twist, 100.0, queue=True)
         swerve = SwerveDrive.from_settings(
             self.config.can, self.config.safety.gate.max_wheel_speed_mps
         )
@@ -202,18 +204,38 @@ class Controller:
         self.wheel_status = status
         self.battery = battery
 
+    def _make_autopilot(self) -> Autopilot | None:
+        """Localisation (with GNSS or IMU) and, with the wheel bus, AUTO path tracking."""
+        if not (self.config.gnss.enabled or self.config.imu.enabled):
+            return None
+        return Autopilot(
+            self.config,
+            self.bus,
+            self.health,
+            self.vehicle,
+            self.swerve,
+            self.wheel_status,
+            self.clock,
+        )
+
     def _make_gcs(self) -> GcsLink | None:
         """The MAVLink link: the GCS commands modes, arming and missions through the vehicle
         state; nothing it sends reaches the wheels but through the command gate."""
         if not self.config.mavlink.enabled:
             return None
+        autopilot = self.autopilot
         link = GcsLink(
             self.config.mavlink,
             self.config,
             LinkSources(
                 vehicle=self.vehicle.status,
+                position=autopilot.global_position if autopilot is not None else _no_position,
+                battery=self.battery.latest if self.battery is not None else _no_battery,
                 health=lambda: self._last_health,
                 safety=self.safety_state.latest,
+                navigation=(
+                    autopilot.navigation_status if autopilot is not None else _no_navigation
+                ),
             ),
             LinkCallbacks(
                 mode_request=self.vehicle.request_mode,
@@ -253,6 +275,8 @@ class Controller:
         self.config = config
         if key.startswith("safety.gate."):
             self.gate.update_settings(config.safety.gate)
+        if key == "control.tracker" and self.autopilot is not None:
+            self.autopilot.select_tracker(config.control.tracker)
         log.info("live setting changed: %s", key)
         return Decision.accept()
 
@@ -316,7 +340,7 @@ class Controller:
         for key, rate_hz in self.config.imu.packets.enabled().items():
             kind = kinds[key]
             topic: Topic[Any] = self.bus.declare(
-                f"imu_{key.removesuffix('_rate_hz')}", kind, rate_hz
+                f"imu_{key.removesuffix('_rate_hz')}", kind, rate_hz, queue=True
             )
             self.health.add_topic(topic, critical=False)
             routes[kind] = topic.publish
@@ -443,6 +467,8 @@ class Controller:
                     recover,
                 )
             )
+        if self.autopilot is not None:
+            rules.extend(self._autopilot_rules(persist, recover))
         if self.battery is not None:
             battery = self.battery
             critical = settings.battery_critical_ratio
@@ -464,6 +490,31 @@ class Controller:
                 )
             )
         return rules
+
+    def _autopilot_rules(self, persist: float, recover: float) -> list[Rule]:
+        """In AUTO: a lost localisation and a tracker without a usable twist stop the robot
+        (a fallback is not a failure: RHEC → pure pursuit only shows in health)."""
+        autopilot = self.autopilot
+        assert autopilot is not None
+        stop = ((0.0, Action.STOP),)
+
+        def pose_ok(now: float) -> tuple[bool, str]:
+            if self.mode != "AUTO":
+                return True, "ok"
+            health = autopilot.localiser.health(now)
+            if health.state.value == "lost":
+                return False, f"localisation lost: {health.reason}"
+            return True, "ok"
+
+        def tracker_ok(now: float) -> tuple[bool, str]:
+            if autopilot.tracker_failed(now):
+                return False, autopilot.tracker_check(now)[1]
+            return True, "ok"
+
+        return [
+            Rule(Failsafe.POSE, "pose", pose_ok, persist, stop, recover),
+            Rule(Failsafe.TRACKER, "tracker", tracker_ok, persist, stop, recover),
+        ]
 
     def _failsafe_counters(self) -> dict[str, Any]:
         """How the fail-safe kept up: a packet it dropped is a packet it never checked."""
@@ -523,11 +574,17 @@ class Controller:
         )
 
     def _control_step(self) -> None:
+        now = self.clock()
+        if self.autopilot is not None:
+            command = self.autopilot.step(now)  # localises in every mode; tracks in AUTO
+            if command is not None and self.swerve is not None:
+                self.wheel_cmd_request.publish(command)
+                return
         if self.mode == "MANUAL" and self.swerve is not None:
             self._manual_step()
             return
-        # HOLD (and AUTO/RETURN until a tracker exists): zero wheel speed, and the steering
-        # held where the gate last put it (turning a wheel on the spot is motion too).
+        # HOLD (RETURN until it has a planner, AUTO without wheels): zero wheel speed, and the
+        # steering held where the gate last put it (turning a wheel on the spot is motion too).
         sent = self.wheel_cmd.latest()
         angles = sent.steer_angles_rad() if sent is not None else (0.0, 0.0, 0.0, 0.0)
         self.wheel_cmd_request.publish(WheelCommand.stopped(self.clock(), angles, "hold"))
@@ -665,8 +722,21 @@ class Controller:
             "drivers": {name: runner.counters() for name, runner in self.sources.items()},
             "safety": {"events": self._safety_events(t0_s), **self._failsafe_counters()},
             "mavlink": {"link": self.gcs.counters()} if self.gcs is not None else {},
+            **(self.autopilot.report() if self.autopilot is not None else {}),
             **({"can": self.wheel_can.counters()} if self.wheel_can is not None else {}),
         }
+
+
+def _no_position() -> None:
+    return None
+
+
+def _no_battery() -> None:
+    return None
+
+
+def _no_navigation() -> None:
+    return None
 
 
 def body_velocity_mps(command: WheelCommand) -> tuple[float, float]:

@@ -86,6 +86,11 @@ def _parser() -> argparse.ArgumentParser:
         help="the wheel CAN bus (sets can.interface)",
     )
     bench.add_argument(
+        "--tracker",
+        choices=("pure_pursuit", "rhec"),
+        help="the path tracker (sets control.tracker)",
+    )
+    bench.add_argument(
         "--no-gcs",
         action="store_true",
         help="no built-in ground station: leave the MAVLink port to QGC/MAVProxy",
@@ -182,7 +187,11 @@ def _dispatch(args: argparse.Namespace) -> int:
         if args.list_scenarios:
             print(runner.list_scenarios())
             return 0
-        sets = [*args.sets, *([f'can.interface="{args.can}"'] if args.can else [])]
+        sets = [
+            *args.sets,
+            *([f'can.interface="{args.can}"'] if args.can else []),
+            *([f'control.tracker="{args.tracker}"'] if args.tracker else []),
+        ]
         config = load_config(args.config, sets)
         options = runner.resolve_options(
             config,

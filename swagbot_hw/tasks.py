@@ -120,7 +120,7 @@ def task_table(config: SwagbotConfig) -> tuple[TaskSpec, ...]:
             Priority.CONTROL,
             loops.control,
             critical=True,
-            description="mode → wheel command request (HOLD: zero speed) → wheel_cmd_request",
+            description="localise; AUTO: tracker → swerve (HOLD: zero speed) → wheel_cmd_request",
         ),
         _periodic(
             "supervisor",

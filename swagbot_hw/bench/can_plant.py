@@ -69,6 +69,7 @@ from swagbot_hw.config.robot import RobotSettings
 from swagbot_hw.messages import MODULE_NAMES, ModuleStatus
 
 if TYPE_CHECKING:
+    from swagbot_hw.bench.body_plant import ModuleStateSender
     from swagbot_hw.bench.plant import Plant
     from swagbot_hw.bench.registry import FaultRequest
 
@@ -386,6 +387,11 @@ class CanEmulators:
         self._bus_off_until_s = -math.inf
         self._bus_off_pending_restart = False
         self._qdisc_until_s = -math.inf
+        self._state_sender: ModuleStateSender | None = None
+        if settings.emulator_state_port:
+            from swagbot_hw.bench.body_plant import ModuleStateSender
+
+            self._state_sender = ModuleStateSender(settings.emulator_state_port)
         self.frames_sent = 0
         self.send_errors = 0
         self.commands_accepted = 0
@@ -628,6 +634,12 @@ class CanEmulators:
             supply_v = self.bms.voltage_v if relay else 0.0
             for module in self.modules:
                 module.step(dt_s, now, supply_v)
+            if self._state_sender is not None:  # the axles to the plant's ground
+                self._state_sender.send(
+                    now,
+                    [m.steer_angle_rad for m in self.modules],
+                    [m.wheel_speed_mps for m in self.modules],
+                )
             speed = sum(abs(m.wheel_speed_mps) for m in self.modules) / len(self.modules)
             self.bms.step(dt_s, speed)
             self.weeder.step(dt_s, now)

@@ -88,6 +88,34 @@ register_fault(
 )
 
 
+def _tracker_failure(controller: Any, request: FaultRequest, t0_s: float) -> None:
+    duration_s = request.duration_s if request.duration_s is not None else 2.0
+    if controller.autopilot is None:
+        raise RuntimeError("tracker_failure: this controller has no autopilot (gnss/imu off)")
+    _hook_at(
+        controller,
+        "control",
+        request,
+        t0_s,
+        lambda: controller.autopilot.inject_tracker_failure(duration_s),
+    )
+
+
+register_fault(
+    FaultSpec(
+        "tracker_failure",
+        "From T for D seconds (default 2) the active tracker fails every tick: RHEC's solver "
+        "reports failure, pure pursuit produces nothing.",
+        "RHEC falls back to pure pursuit in the same tick (health item tracker says so, the "
+        "robot keeps driving); pure pursuit: zero twist, and the watchdog stops the robot "
+        "(source watchdog:tracker) until the tracker works again.",
+        "controller",
+        _tracker_failure,
+        default_duration_s=2.0,
+    )
+)
+
+
 def _obstacle_popup(plant: Any, request: FaultRequest, _t0_s: float) -> None:
     scene = plant.world["lidar_scene"]
     scene.show()

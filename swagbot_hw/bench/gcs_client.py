@@ -118,9 +118,14 @@ def mission_items(mission: Mission) -> list[MissionItem]:
 
 
 def add_bench_gcs(
-    plant: Plant, mission: Mission | None = None, record_dir: str | Path | None = None
+    plant: Plant,
+    mission: Mission | None = None,
+    record_dir: str | Path | None = None,
+    *,
+    start_mission: bool = True,
 ) -> GcsClient:
     """Add the built-in GCS to the plant (call it from a scenario's setup unless `--no-gcs`).
+    With `start_mission` False it uploads and arms but leaves the robot in HOLD.
 
     It signs with `mavlink.key_file` when the config names one, and records
     `RECORD_DIR/mavlink.tlog` when `record_dir` is given.
@@ -146,6 +151,7 @@ def add_bench_gcs(
         system_id=system_id,
         target_system=target[0],
         target_component=target[1],
+        start_mission=start_mission,
     )
     plant.add_emulator(gcs)
     return gcs
@@ -167,6 +173,7 @@ class GcsClient:
         vehicle: the robot's udpin address; None to wait for the robot to send to us (the
             bench: `start()` overrides the controller's connection to reach us).
         mission: what the emulator thread uploads and starts (None: heartbeats only).
+        start_mission: False: upload and arm, but do not start the mission.
         key: the signing key, or None for an unsigned link.
         record_path: where to write the tlog (None: no recording).
         override: the plant's `override` (bench emulator mode).
@@ -191,9 +198,11 @@ class GcsClient:
         timeout_s: float = 1.5,
         retries: int = 5,
         clock: Callable[[], float] = time.monotonic,
+        start_mission: bool = True,
     ) -> None:
         self.vehicle = vehicle
         self.mission = mission
+        self.start_mission = start_mission
         self.record_path = Path(record_path) if record_path else None
         self.override = override
         self.target = (target_system, target_component)
@@ -307,17 +316,18 @@ class GcsClient:
                     while (
                         self.vehicle_state != mavlink.MAV_STATE_STANDBY
                         and time.monotonic() < deadline_s
-                        and not self._stop.wait(0.1)
+                        and not self._stop.is_set()
                     ):
-                        pass
+                        self.pump(0.1)  # heartbeats go on while we wait, as a GCS's do
                     self.answers["arm"] = self.result_name(
                         self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
                     )
-                    self.answers["start"] = self.result_name(
-                        self.command(mavlink.MAV_CMD_MISSION_START, 0, 0)
-                    )
+                    if self.start_mission:
+                        self.answers["start"] = self._start_mission()
                     log.info(
-                        "bench GCS: arm %s, start %s", self.answers["arm"], self.answers["start"]
+                        "bench GCS: arm %s, start %s",
+                        self.answers["arm"],
+                        self.answers.get("start", "not asked"),
                     )
             while not self._stop.is_set():
                 self.pump(0.1)
@@ -325,6 +335,18 @@ class GcsClient:
             if not self._stop.is_set():
                 self.error = f"socket error: {error}"
                 log.error("bench GCS: %s", self.error)
+
+    def _start_mission(self) -> str:
+        # As an operator would: a start denied because the robot is not ready yet (no
+        # position in its first seconds) is asked again, for up to READY_TIMEOUT_S.
+        deadline_s = time.monotonic() + READY_TIMEOUT_S
+        while True:
+            answer = self.result_name(self.command(mavlink.MAV_CMD_MISSION_START, 0, 0))
+            if answer == "MAV_RESULT_ACCEPTED" or time.monotonic() >= deadline_s:
+                return answer
+            self.pump(0.5)
+            if self._stop.is_set():
+                return answer
 
     # --- the wire ------------------------------------------------------------------------
 

@@ -2,8 +2,18 @@
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import pymap3d
+
+from control import reference_paths
+from swagbot_hw.bench.body_plant import add_body_plant
 from swagbot_hw.bench.plant import Plant
-from swagbot_hw.bench.registry import Scenario, register_scenario
+from swagbot_hw.bench.registry import Scenario, register_report_section, register_scenario
 from swagbot_hw.messages import Mission, Waypoint
 
 #: Config sections of the devices the plant can emulate; a scenario without a device's
@@ -12,7 +22,8 @@ DEVICE_SECTIONS: tuple[str, ...] = ("lidar", "camera", "gnss", "imu", "mavlink",
 
 
 #: Three waypoints around the emulated GNSS origin, the last with a "weed here" action: the
-#: built-in GCS uploads it, arms and asks for AUTO (denied until localisation exists).
+#: built-in GCS uploads it and arms, and the robot holds (the `static` scenario has no body
+#: plant: the robot cannot move).
 STATIC_MISSION = Mission(
     0.0,
     (
@@ -33,14 +44,18 @@ def _idle(plant: Plant) -> None:
     _without(plant, *DEVICE_SECTIONS)
 
 
-def _static(plant: Plant) -> None:
-    """A static scene seen through every emulated sensor; the controller holds."""
+def _static(plant: Plant, mission: Mission = STATIC_MISSION, *, moving: bool = False) -> None:
+    """A static scene seen through every emulated sensor; the controller holds. With
+    `moving`, the body plant drives the GNSS and IMU emulators from the wheels' motion."""
+    from drivers.vlp16_device import StaticScene
     from swagbot_hw.bench.camera_plant import add_camera_source
     from swagbot_hw.bench.gnss_imu_plant import add_gnss_emulator, add_imu_emulator
     from swagbot_hw.bench.lidar_plant import add_lidar_emulator
     from swagbot_hw.bench.obstacles import PopupScene
 
-    scene = PopupScene()
+    # Moving, the sensor-fixed static scene would travel with the robot (the world arrives
+    # with the world simulation): the courses are driven on open ground.
+    scene = PopupScene(StaticScene() if moving else None)
     plant.world["lidar_scene"] = scene
     emulator = add_lidar_emulator(
         plant, plant.config.lidar, caster=scene, record_path=plant.record_path("lidar.pcap")
@@ -54,13 +69,97 @@ def _static(plant: Plant) -> None:
     if plant.with_gcs:
         from swagbot_hw.bench.gcs_client import add_bench_gcs
 
-        plant.world["gcs"] = add_bench_gcs(plant, STATIC_MISSION, record_dir=plant.record_dir)
+        plant.world["gcs"] = add_bench_gcs(
+            plant, mission, record_dir=plant.record_dir, start_mission=moving
+        )
+    body = add_body_plant(plant) if moving else None
     plant.world["gnss_emulator"] = add_gnss_emulator(
-        plant, plant.config.gnss, record=plant.record_path("gnss.nmea")
+        plant,
+        plant.config.gnss,
+        trajectory=body.gnss_point if body is not None else None,
+        record=plant.record_path("gnss.nmea"),
     )
     plant.world["imu_emulator"] = add_imu_emulator(
-        plant, plant.config.imu, record=plant.record_path("imu.anpp")
+        plant,
+        plant.config.imu,
+        motion=body.imu_state if body is not None else None,
+        record=plant.record_path("imu.anpp"),
     )
+
+
+#: Mission waypoints are taken from the reference path every this many metres.
+WAYPOINT_SPACING_M = 1.0
+#: Acceptance radius of the course's waypoints (m).
+COURSE_ACCEPTANCE_M = 0.5
+
+
+def course_mission(plant: Plant, points_m: npt.NDArray[np.float64]) -> tuple[Mission, Any]:
+    """A course (points in the local frame of the GNSS emulator's origin, starting where the
+    robot stands) as the mission the bench GCS uploads, and the polyline the robot is
+    measured against (its waypoints in the local frame)."""
+    emulator = plant.config.gnss.emulator
+    origin = (emulator.origin_lat_deg, emulator.origin_lon_deg, emulator.origin_alt_m)
+    step = max(1, round(WAYPOINT_SPACING_M / reference_paths.STEP_M))
+    picked = points_m[::step]
+    if not np.array_equal(picked[-1], points_m[-1]):
+        picked = np.vstack((picked, points_m[-1]))
+    waypoints = []
+    for x, y in picked:
+        lat, lon, alt = pymap3d.enu2geodetic(float(x), float(y), 0.0, *origin, deg=True)
+        waypoints.append(Waypoint(float(lat), float(lon), float(alt), COURSE_ACCEPTANCE_M))
+    # The robot is measured against what it was asked to follow: the waypoints' polyline
+    # after the 1e-7° rounding of MISSION_ITEM_INT.
+    local = [
+        pymap3d.geodetic2enu(
+            round(w.latitude_deg * 1e7) / 1e7,
+            round(w.longitude_deg * 1e7) / 1e7,
+            w.altitude_m,
+            *origin,
+            deg=True,
+        )[:2]
+        for w in waypoints
+    ]
+    return Mission(0.0, tuple(waypoints)), np.asarray(local, dtype=np.float64)
+
+
+def _course(
+    plant: Plant, build: Callable[[reference_paths.Start], npt.NDArray[np.float64]]
+) -> None:
+    from swagbot_hw.bench.body_plant import TrackingRecorder
+
+    heading_deg = plant.config.gnss.emulator.heading_deg
+    start = (0.0, 0.0, math.remainder(math.pi / 2 - math.radians(heading_deg), math.tau))
+    mission, polyline = course_mission(plant, build(start))
+    _static(plant, mission, moving=True)
+    plant.world["body"].tracking = TrackingRecorder(polyline, plant.config.control.cruise_speed_mps)
+
+
+def _straight(plant: Plant) -> None:
+    """20 m straight ahead at the cruise speed."""
+    _course(plant, lambda start: reference_paths.straight(20.0, start))
+
+
+def _track(plant: Plant) -> None:
+    """The tracking course: straight, 20 m-radius arc, lane change, figure eight."""
+
+    def build(start: reference_paths.Start) -> npt.NDArray[np.float64]:
+        first = reference_paths.straight(10.0, start)
+        bend = reference_paths.arc(20.0, math.pi / 2, reference_paths.end_pose(first))
+        shift = reference_paths.lane_change(3.0, 12.0, 5.0, reference_paths.end_pose(bend))
+        eight = reference_paths.figure_eight(8.0, reference_paths.end_pose(shift))
+        return reference_paths.chain(first, bend, shift, eight)
+
+    _course(plant, build)
+
+
+def _tracking_section(plant: Plant) -> dict[str, Any]:
+    body = plant.world.get("body")
+    if body is None or body.tracking is None:
+        return {}
+    return {"tracking": body.tracking.report()}
+
+
+register_report_section(_tracking_section)
 
 
 def _obstacle(plant: Plant) -> None:
@@ -82,6 +181,23 @@ register_scenario(
         "A static scene (flat ground, boxes) seen by the emulated sensors; the controller "
         "holds; the report's topics show each device's rate.",
         _static,
+    )
+)
+register_scenario(
+    Scenario(
+        "straight",
+        "The static scene; the GCS uploads a 20 m straight course (waypoints every 1 m), arms "
+        "and starts AUTO: the tracker drives it on slipping wheels (`[sim.vehicle]`); the "
+        "report's `tracking` has the cross-track and speed errors of the true pose.",
+        _straight,
+    )
+)
+register_scenario(
+    Scenario(
+        "track",
+        "Like straight on the tracking course: 10 m straight, a 20 m-radius 90° arc, a 3 m "
+        "lane change and an 8 m-radius figure eight (≈170 m; --duration 200 for all of it).",
+        _track,
     )
 )
 register_scenario(

@@ -438,6 +438,13 @@ class CanSettings(Section):
         True, "An e-stop relay is on the bus: its status is critical for health."
     )
     expect_weeder: bool = setting(True, "A weeder is on the bus: its status is checked.")
+    emulator_state_port: int = setting(
+        0,
+        "Bench only: the emulated wheel modules send their measured angles and speeds to this "
+        "UDP port on 127.0.0.1 (the plant's body dynamics; the bench sets it). 0: off.",
+        ge=0,
+        le=65535,
+    )
     modules: ModulesSettings = setting(ModulesSettings(), "The four wheel modules.")
     bms: BmsMap = setting(BmsMap(), "Battery management unit.")
     estop: EstopMap = setting(EstopMap(), "E-stop relay.")

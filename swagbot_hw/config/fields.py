@@ -52,6 +52,7 @@ UNITLESS_NAMES: tuple[str, ...] = (
     "position_port",
     "system_id",
     "component_id",
+    "emulator_state_port",
 )
 
 

@@ -9,7 +9,7 @@ from pydantic import BaseModel
 
 from swagbot_hw.config.camera import CameraSettings
 from swagbot_hw.config.can import CanSettings
-from swagbot_hw.config.control import ManualSettings
+from swagbot_hw.config.control import ControlSettings, ManualSettings
 from swagbot_hw.config.fields import Section, setting
 from swagbot_hw.config.gnss import GnssSettings
 from swagbot_hw.config.imu import ImuSettings
@@ -49,6 +49,7 @@ class SwagbotConfig(Section):
     lidar: LidarSettings = setting(LidarSettings(), "Velodyne VLP-16 LiDAR.")
     mavlink: MavlinkSettings = setting(MavlinkSettings(), "MAVLink ground-station link.")
     manual: ManualSettings = setting(ManualSettings(), "MANUAL mode (GCS joystick).")
+    control: ControlSettings = setting(ControlSettings(), "AUTO mode: localisation, tracker.")
     can: CanSettings = setting(CanSettings(), "Wheel CAN bus: modules, BMS, e-stop, weeder.")
 
     def cross_check(self, path: str) -> list[ConfigProblem]:

@@ -91,9 +91,32 @@ class TrialSettings(Section):
         return []
 
 
+class VehicleSimSettings(Section):
+    """The simulated robot body (`swagbot_hw/bench/body_plant.py`): how the ground answers
+    the wheels (`control/vehicle_model.py`)."""
+
+    longitudinal_slip_ratio: float = setting(
+        0.05, "Fraction of wheel ground speed lost to slip (0: none).", ge=0.0, le=0.5
+    )
+    yaw_slip_ratio: float = setting(
+        0.05,
+        "Fraction of the wheels' yaw rate the body does not turn (understeer).",
+        ge=0.0,
+        le=0.5,
+    )
+    lateral_slip_s: float = setting(
+        0.3,
+        "Outward sliding per lateral acceleration: vy = −this · vx · yaw rate.",
+        ge=0.0,
+        le=5.0,
+    )
+    rate_hz: float = setting(100.0, "Integration rate of the body's motion.", ge=10.0, le=1000.0)
+
+
 class SimSettings(Section):
     """The simulated world."""
 
+    vehicle: VehicleSimSettings = setting(VehicleSimSettings(), "Robot body and wheel slip.")
     crowd: CrowdSettings = setting(CrowdSettings(), "Crowd model.")
     trial: TrialSettings = setting(TrialSettings(), "Trial mission.")
 

@@ -1,0 +1,315 @@
+"""The robot's body on the bench: wheel-module state in, true pose out.
+
+The wheel-module emulators (in the controller process with the `emulated` CAN backend, in
+their own process with SocketCAN) send their measured steering angles and wheel speeds to
+this plant over UDP on 127.0.0.1 — the "axles" between the emulated drives and the emulated
+ground (`can.emulator_state_port`, set by `start()`). At `rate_hz` the plant fits the body
+twist to them (swerve odometry), applies the configured slip (`control/vehicle_model.py`,
+`[sim.vehicle]`) and integrates the true pose in the local ENU frame whose origin is the
+GNSS emulator's origin.
+
+The GNSS and IMU emulators take their trajectory from here (`gnss_point`, `imu_state`), with
+noise of the configured size on what they report; the true pose goes only to the report's
+`tracking` section and never to the controller. Ground is flat (terrain joins with the world
+simulation); the GNSS antenna sits at the body origin.
+
+Datagram: little-endian `<d4d4d` = sender's monotonic stamp (s), four steering angles (rad),
+four wheel speeds (m/s), `MODULE_NAMES` order.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import select
+import socket
+import struct
+import threading
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import pymap3d
+
+from control.closed_loop import body_twist
+from control.swerve import SwerveDrive
+from control.tracker import PathGeometry
+from control.vehicle_model import SlipParameters, integrate_pose
+from drivers.gnss_nmea import FixQuality, TrajectoryPoint
+from drivers.orientus_anpp import ImuState
+from swagbot_hw.bench.plant import Plant
+
+log = logging.getLogger(__name__)
+
+STATE_FORMAT = struct.Struct("<d4d4d")
+
+
+def pack_module_state(stamp_s: float, angles_rad: Any, speeds_mps: Any) -> bytes:
+    """One module-state datagram (see the module docstring)."""
+    return STATE_FORMAT.pack(stamp_s, *angles_rad, *speeds_mps)
+
+
+class ModuleStateSender:
+    """The emulators' end: sends module states to 127.0.0.1:`port` (never blocks, never
+    raises: the plant may not be listening)."""
+
+    def __init__(self, port: int) -> None:
+        self.port = port
+        self._socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._socket.setblocking(False)
+        self.sent = 0
+        self.errors = 0
+
+    def send(self, stamp_s: float, angles_rad: Any, speeds_mps: Any) -> None:
+        """Send one state."""
+        try:
+            self._socket.sendto(
+                pack_module_state(stamp_s, angles_rad, speeds_mps), ("127.0.0.1", self.port)
+            )
+            self.sent += 1
+        except OSError:
+            self.errors += 1
+
+    def close(self) -> None:
+        """Close the socket."""
+        self._socket.close()
+
+
+class TrackingRecorder:
+    """Cross-track and speed error of the true pose against the scenario's reference path.
+
+    Samples count from the first motion (speed above `moving_mps`) until the robot is within
+    `end_margin_m` of the path's end, so the start from rest and the stop at the goal do not
+    enter the speed figures.
+    """
+
+    def __init__(
+        self,
+        points_m: npt.ArrayLike,
+        speed_ref_mps: float,
+        moving_mps: float = 0.05,
+        end_margin_m: float = 2.0,
+        settle_s: float = 3.0,
+    ) -> None:
+        self.geometry = PathGeometry(points_m)
+        self.speed_ref_mps = speed_ref_mps
+        self.moving_mps = moving_mps
+        self.end_margin_m = end_margin_m
+        self.settle_s = settle_s
+        self._s_hint: float | None = None
+        self._moving_since_s: float | None = None
+        self.cross_track_m: list[float] = []
+        self.speed_error_mps: list[float] = []
+        self.progress_m = 0.0
+
+    def sample(self, t_s: float, x_m: float, y_m: float, speed_mps: float) -> None:
+        """One true state."""
+        projection = self.geometry.project(x_m, y_m, self._s_hint, window_m=4.0)
+        self._s_hint = projection.s_m
+        self.progress_m = projection.s_m
+        if self._moving_since_s is None:
+            if speed_mps < self.moving_mps:
+                return
+            self._moving_since_s = t_s
+        if projection.s_m > self.geometry.length_m - self.end_margin_m:
+            return
+        self.cross_track_m.append(projection.cross_track_m)
+        if t_s - self._moving_since_s >= self.settle_s:
+            self.speed_error_mps.append(speed_mps - self.speed_ref_mps)
+
+    def report(self) -> dict[str, Any]:
+        """The `tracking` figures (None where nothing was measured)."""
+        cross = np.asarray(self.cross_track_m)
+        speed = np.asarray(self.speed_error_mps)
+        return {
+            "cross_track_m": {
+                "rms": round(float(np.sqrt(np.mean(cross**2))), 4) if cross.size else None,
+                "max": round(float(np.max(np.abs(cross))), 4) if cross.size else None,
+            },
+            "speed_error_mps": {
+                "rms": round(float(np.sqrt(np.mean(speed**2))), 4) if speed.size else None
+            },
+            "samples": int(cross.size),
+            "progress_m": round(self.progress_m, 2),
+            "path_length_m": round(self.geometry.length_m, 2),
+        }
+
+
+class BodyPlant:
+    """The robot's true planar motion on flat ground (an `Emulator` of the plant)."""
+
+    name = "body"
+
+    def __init__(self, plant: Plant) -> None:
+        config = plant.config
+        settings = config.sim.vehicle
+        emulator = config.gnss.emulator
+        self.plant = plant
+        self.settings = settings
+        self.swerve = SwerveDrive.from_settings(config.can)
+        self.slip = SlipParameters(
+            settings.longitudinal_slip_ratio, settings.yaw_slip_ratio, settings.lateral_slip_s
+        )
+        self.origin = (emulator.origin_lat_deg, emulator.origin_lon_deg, emulator.origin_alt_m)
+        self.horizontal_sigma_m = emulator.horizontal_sigma_m
+        self.quality = FixQuality(emulator.quality)
+        self._rng = np.random.default_rng(plant.seed + 7)
+        self._lock = threading.Lock()
+        # True state: ENU pose, body twist; compass heading of the start from the emulator.
+        self.x_m, self.y_m = 0.0, 0.0
+        self.yaw_rad = math.remainder(math.pi / 2 - math.radians(emulator.heading_deg), math.tau)
+        self.twist = (0.0, 0.0, 0.0)
+        self.distance_m = 0.0
+        self._angles = np.zeros(4)
+        self._speeds = np.zeros(4)
+        self.states_received = 0
+        self.bad_datagrams = 0
+        self.tracking: TrackingRecorder | None = None
+        self._socket: socket.socket | None = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    # --- lifecycle ---------------------------------------------------------------------------
+
+    def start(self) -> None:
+        """Listen for module states and tell the controller's emulators where to send them."""
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.bind(("127.0.0.1", 0))
+        sock.setblocking(False)
+        self._socket = sock
+        self.plant.override("can.emulator_state_port", sock.getsockname()[1])
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="plant-body", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        """Stop the thread and close the socket (idempotent)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(2.0)
+            self._thread = None
+        if self._socket is not None:
+            self._socket.close()
+            self._socket = None
+
+    def report(self) -> dict[str, Any]:
+        """Where the body went (true figures, for the report only)."""
+        with self._lock:
+            return {
+                "pose": {
+                    "x_m": round(self.x_m, 3),
+                    "y_m": round(self.y_m, 3),
+                    "yaw_deg": round(math.degrees(self.yaw_rad), 2),
+                },
+                "distance_m": round(self.distance_m, 3),
+                "module_states_received": self.states_received,
+                "bad_datagrams": self.bad_datagrams,
+                "slip": {
+                    "longitudinal_ratio": self.slip.longitudinal_ratio,
+                    "yaw_ratio": self.slip.yaw_ratio,
+                    "lateral_s": self.slip.lateral_s,
+                },
+            }
+
+    # --- the loop ------------------------------------------------------------------------------
+
+    def _receive(self) -> None:
+        assert self._socket is not None
+        while True:
+            try:
+                data = self._socket.recv(256)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                return
+            if len(data) != STATE_FORMAT.size:
+                self.bad_datagrams += 1
+                continue
+            values = np.array(STATE_FORMAT.unpack(data)[1:])
+            if not np.all(np.isfinite(values)):
+                self.bad_datagrams += 1
+                continue
+            self._angles, self._speeds = values[:4], values[4:]
+            self.states_received += 1
+
+    def _run(self) -> None:
+        period_s = 1.0 / self.settings.rate_hz
+        clock = self.plant.clock
+        last_s = clock()
+        while not self._stop.is_set():
+            assert self._socket is not None
+            with contextlib.suppress(OSError, ValueError):
+                select.select([self._socket], [], [], period_s)
+            self._receive()
+            now = clock()
+            self.step(now - last_s, now)
+            last_s = now
+
+    def step(self, dt_s: float, now_s: float) -> None:
+        """Advance the true state by `dt_s` with the latest module state."""
+        vx, vy, w = body_twist(self.swerve, self._angles, self._speeds, self.slip)
+        with self._lock:
+            self.x_m, self.y_m, self.yaw_rad = integrate_pose(
+                self.x_m, self.y_m, self.yaw_rad, vx, vy, w, dt_s
+            )
+            self.twist = (vx, vy, w)
+            speed = math.hypot(vx, vy)
+            self.distance_m += speed * dt_s
+            x, y = self.x_m, self.y_m
+        if self.tracking is not None and math.isfinite(self.plant.t0_s):
+            self.tracking.sample(now_s - self.plant.t0_s, x, y, speed)
+
+    # --- what the sensors see --------------------------------------------------------------
+
+    def _state(self) -> tuple[float, float, float, tuple[float, float, float]]:
+        with self._lock:
+            return self.x_m, self.y_m, self.yaw_rad, self.twist
+
+    def _world_velocity(self) -> tuple[float, float, float, float, float]:
+        x, y, yaw, (vx, vy, _) = self._state()
+        c, s = math.cos(yaw), math.sin(yaw)
+        return x, y, yaw, c * vx - s * vy, s * vx + c * vy
+
+    def gnss_point(self, _t_s: float) -> TrajectoryPoint:
+        """What the GNSS receiver reports now: the true position with σ-sized noise."""
+        x, y, yaw, ve, vn = self._world_velocity()
+        sigma = self.horizontal_sigma_m
+        noise = self._rng.normal(0.0, sigma, 2)
+        lat, lon, alt = pymap3d.enu2geodetic(
+            x + noise[0], y + noise[1], 0.0, *self.origin, deg=True
+        )
+        heading = math.degrees(math.pi / 2 - yaw + self._rng.normal(0.0, math.radians(0.1)))
+        return TrajectoryPoint(
+            float(lat),
+            float(lon),
+            float(alt),
+            speed_mps=math.hypot(ve, vn),
+            course_deg=math.degrees(math.atan2(ve, vn)) % 360.0,
+            heading_deg=heading % 360.0,
+            quality=self.quality,
+            horizontal_sigma_m=sigma,
+        )
+
+    def imu_state(self, _t_s: float) -> ImuState:
+        """What the IMU senses now (NED, body z down), with small gyro and heading noise."""
+        x, y, yaw, ve, vn = self._world_velocity()
+        w = self._state()[3][2]
+        lat, lon, alt = pymap3d.enu2geodetic(x, y, 0.0, *self.origin, deg=True)
+        heading = (math.pi / 2 - yaw + self._rng.normal(0.0, math.radians(0.2))) % math.tau
+        return ImuState(
+            heading_rad=heading,
+            angular_velocity_radps=(0.0, 0.0, -w + self._rng.normal(0.0, 0.002)),
+            lat_rad=math.radians(float(lat)),
+            lon_rad=math.radians(float(lon)),
+            height_m=float(alt),
+            velocity_ned_mps=(vn, ve, 0.0),
+        )
+
+
+def add_body_plant(plant: Plant) -> BodyPlant:
+    """Add the body to the plant (before the GNSS and IMU emulators, which read it)."""
+    body = BodyPlant(plant)
+    plant.add_emulator(body)
+    plant.world["body"] = body
+    return body

@@ -1,0 +1,125 @@
+"""Closed-loop bench runs that drive: the whole controller follows a course through its wire
+protocols (GNSS NMEA, IMU ANPP, wheel CAN, MAVLink mission), on wheels that slip; faults
+injected on the way end in named stops or fallbacks, and the mission still completes."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from .test_bench import bench
+
+
+def run(swagbot_cmd: list[str], tmp_path: Path, *args: str, timeout_s: float = 150) -> Any:
+    report_path = tmp_path / "r.json"
+    result = bench(swagbot_cmd, *args, "--report", str(report_path), timeout_s=timeout_s)
+    assert result.returncode == 0, result.stderr[-3000:]
+    return json.loads(report_path.read_text())
+
+
+def events_of(report: Any, source: str) -> list[dict[str, Any]]:
+    return [e for e in report["safety"]["events"] if e["source"] == source]
+
+
+def test_pure_pursuit_drives_the_straight_through_a_tracker_failure_and_a_module_fault(
+    swagbot_cmd: list[str], tmp_path: Path
+) -> None:
+    report = run(
+        swagbot_cmd,
+        tmp_path,
+        "--scenario",
+        "straight",
+        "--duration",
+        "32",
+        "--fault",
+        "tracker_failure@8:1",
+        "--fault",
+        "can_module_fault@15:1",
+    )
+    tracking = report["tracking"]
+    assert tracking["tracker"] == "pure_pursuit"
+    assert tracking["statuses"]["goal_reached"] == 1  # the mission completed despite both
+    assert tracking["progress_m"] > tracking["path_length_m"] - 0.5
+    assert tracking["cross_track_m"]["rms"] <= 0.10
+    assert tracking["cross_track_m"]["max"] <= 0.20
+    # The failing tracker produced nothing usable: the watchdog stopped the robot by the
+    # gate's deceleration, and released it once the tracker worked again.
+    tracker = events_of(report, "watchdog:tracker")
+    assert [e["action"] for e in tracker] == ["trip", "clear"]
+    assert 8.0 < tracker[0]["t_s"] < 8.6  # persistence 0.2 s
+    assert "injected tracker failure" in tracker[0]["reason"]
+    assert tracker[0]["time_to_zero_speed_s"] < 1.5  # 1 m/s at 1 m/s²
+    assert tracking["statuses"]["failed"] >= 40  # 1 s of 50 Hz ticks
+    module = events_of(report, "watchdog:wheel_modules")
+    assert [e["action"] for e in module] == ["trip", "clear"]
+    assert "over_temperature" in module[0]["reason"]
+    texts = report["mavlink"]["gcs"]["statustexts"]
+    assert "Mode AUTO" in texts and texts[-1] == "Mode HOLD"  # the mission ended in HOLD
+    assert report["localisation"]["gnss_gated"] == 0
+    assert report["body"]["distance_m"] > 19.0
+
+
+def test_rhec_falls_back_to_pure_pursuit_within_the_tick_and_keeps_driving(
+    swagbot_cmd: list[str], tmp_path: Path
+) -> None:
+    report = run(
+        swagbot_cmd,
+        tmp_path,
+        "--scenario",
+        "straight",
+        "--tracker",
+        "rhec",
+        "--duration",
+        "30",
+        "--fault",
+        "tracker_failure@8:1",
+    )
+    tracking = report["tracking"]
+    assert tracking["tracker"] == "rhec"
+    assert tracking["statuses"]["goal_reached"] == 1
+    assert tracking["statuses"].get("failed", 0) == 0  # never a tick without a twist
+    assert tracking["statuses"]["fallback"] >= 40
+    assert not events_of(report, "watchdog:tracker")  # a fallback is not a stop
+    assert tracking["cross_track_m"]["rms"] <= 0.10
+    assert tracking["solver"]["injected_failures"] >= 40
+    assert tracking["solver"]["fallback_ticks"] >= tracking["solver"]["injected_failures"]
+
+
+def test_track_course_arc_and_lane_change_within_ten_centimetres(
+    swagbot_cmd: list[str], tmp_path: Path
+) -> None:
+    # 70 s covers the straight, the 20 m-radius arc and the lane change (≈ 63 m of course).
+    report = run(swagbot_cmd, tmp_path, "--scenario", "track", "--duration", "70", timeout_s=200)
+    tracking = report["tracking"]
+    assert tracking["progress_m"] > 55.0
+    assert tracking["cross_track_m"]["rms"] <= 0.10
+    assert tracking["cross_track_m"]["max"] <= 0.25
+    # Pure pursuit has no speed loop: the 5 % longitudinal slip shows as speed error.
+    assert tracking["speed_error_mps"]["rms"] < 0.15
+    assert report["loops"]["control"]["overruns"] <= 2
+
+
+def test_gcs_loss_holds_the_mission_and_it_does_not_resume(
+    swagbot_cmd: list[str], tmp_path: Path
+) -> None:
+    report = run(
+        swagbot_cmd,
+        tmp_path,
+        "--scenario",
+        "straight",
+        "--duration",
+        "22",
+        "--fault",
+        "gcs_loss@6:5",
+    )
+    # After mavlink.gcs_timeout_s (5 s) the link's failsafe switches to HOLD: the robot stops
+    # short of the end and stays stopped when heartbeats return (no mode is restored).
+    tracking = report["tracking"]
+    assert "goal_reached" not in tracking["statuses"]
+    assert 3.0 < tracking["progress_m"] < tracking["path_length_m"] - 3.0
+    assert report["mavlink"]["link"]["gcs"]["failsafe_events"] == 1
+    texts = report["mavlink"]["gcs"]["statustexts"]
+    lost = next(i for i, text in enumerate(texts) if text.startswith("GCS failsafe: no GCS"))
+    assert texts[lost - 1] == "Mode HOLD"
+    assert "Mode AUTO" not in texts[lost:]
