@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/swagbot bench --scenario static --duration 10 --report out/demo-report.json
+	$(BIN)/swagbot bench --scenario straight --duration 30 --report out/demo-report.json
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -297,8 +297,11 @@ class Autopilot:
             else:
                 near = math.hypot(x - pose.x_m, y - pose.y_m) <= radius_m
                 reached = near or projection.s_m >= s_m
-            if reached:
-                log.info("waypoint %d reached", index)
+            if reached:  # the GCS sees each one as MISSION_ITEM_REACHED
+                if last:
+                    log.info("waypoint %d reached: mission complete", index)
+                else:
+                    log.debug("waypoint %d reached", index)
                 self.vehicle.waypoint_reached(index)
                 current = index + 1
 

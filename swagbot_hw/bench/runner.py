@@ -363,6 +363,15 @@ def summary(report: dict[str, Any], code: int, report_path: Path | None) -> str:
                 f"{name} {t['count']} @ {t['rate_hz'] or 0:.1f} Hz" for name, t in topics.items()
             )
         )
+    tracking = report.get("tracking", {})
+    cross = tracking.get("cross_track_m", {})
+    if cross.get("rms") is not None:
+        lines.append(
+            f"  tracking ({tracking.get('tracker', '?')}): cross-track RMS {cross['rms']:.3f} m, "
+            f"max {cross['max']:.3f} m; speed error RMS "
+            f"{tracking['speed_error_mps']['rms'] or 0.0:.3f} m/s; "
+            f"{tracking['progress_m']:.1f} of {tracking['path_length_m']:.1f} m"
+        )
     if report_path is not None:
         lines.append(f"  report: {report_path}")
     return "\n".join(lines)

@@ -123,3 +123,31 @@ def test_gcs_loss_holds_the_mission_and_it_does_not_resume(
     lost = next(i for i, text in enumerate(texts) if text.startswith("GCS failsafe: no GCS"))
     assert texts[lost - 1] == "Mode HOLD"
     assert "Mode AUTO" not in texts[lost:]
+
+
+def test_bus_off_while_driving_stops_and_needs_a_re_arm(
+    swagbot_cmd: list[str], tmp_path: Path
+) -> None:
+    report = run(
+        swagbot_cmd,
+        tmp_path,
+        "--scenario",
+        "straight",
+        "--duration",
+        "16",
+        "--fault",
+        "can_bus_off@8:0.5",
+    )
+    modules = events_of(report, "watchdog:wheel_modules")
+    assert [e["action"] for e in modules] == ["trip", "clear"]
+    assert "bus-off" in modules[0]["reason"]
+    assert 8.0 < modules[0]["t_s"] < 8.6
+    assert modules[0]["time_to_zero_speed_s"] < 1.5
+    # The e-stop relay's status travels on the same bus: without it nobody knows whether the
+    # button is pressed, so the robot disarms and waits for the operator, bus back or not.
+    estop = events_of(report, "watchdog:estop")
+    assert [e["action"] for e in estop] == ["trip", "clear"]
+    tracking = report["tracking"]
+    assert "goal_reached" not in tracking["statuses"]
+    assert tracking["progress_m"] < tracking["path_length_m"] - 5.0
+    assert report["can"]["bus_off"] == 1
