@@ -9,17 +9,21 @@ Each tick (50 Hz) the tracker
 2. **controls** (MPC): plans N steps of `mpc_step_s` of the Ackermann model with that slip,
    from the pose (state x, y, ψ, commanded speed v, bicycle steering δ; inputs acceleration
    and steering rate) against N+1 reference points along the path, and commands the plan's
-   first step. Because the model maps the *commanded* (kinematic) speed and steering through
-   the slip, the plan commands a faster wheel speed and more steering than the body should
-   achieve: v_wheel ≈ v_body / (1 − s_l), tan δ ≈ tan δ_body / (1 − s_ψ).
+   first step. The MPC is solved every `solve_period_s` (default: its own step, every fifth
+   tick); the ticks in between command the last plan's v and δ at their time offset into
+   it (interpolated, within the rate limits). A plan is dropped on a fallback, a new path
+   or a reset, re-solved early when the pose leaves it by `replan_deviation_m`, and never
+   driven past its horizon. Because the model maps the *commanded* (kinematic) speed and
+   steering through the slip, the plan commands a faster wheel speed and more steering than
+   the body should achieve: v_wheel ≈ v_body / (1 − s_l), tan δ ≈ tan δ_body / (1 − s_ψ).
 
 Both casadi problems are built once at construction (parameters for the window, the start
-state, the reference and the slip) and warm-started every tick from the previous solution,
-shifted by the time elapsed. Every tick has a hard budget: a failed solve (solver reports
-no success, an exception, a non-finite result), an overrun of `solve_budget_ms`, or a
-forced failure (`inject_failure`) makes that tick's twist the fallback tracker's, with
-status FALLBACK and a note; `health()` then reads degraded with the reason for
-`health_hold_s`. Formulation, parameters and timings: `docs/rhec.md`.
+state, the reference and the slip) and warm-started at every solve from the previous
+solution, shifted by the time elapsed. Every tick, solving or following the plan, has a hard
+budget: a failed solve (solver reports no success, an exception, a non-finite result), an
+overrun of `solve_budget_ms`, or a forced failure (`inject_failure`) makes that tick's twist
+the fallback tracker's, with status FALLBACK and a note; `health()` then reads degraded with
+the reason for `health_hold_s`. Formulation, parameters and timings: `docs/rhec.md`.
 """
 
 from __future__ import annotations
@@ -352,6 +356,48 @@ class MovingHorizonEstimator:
 
 
 @dataclass(frozen=True)
+class Plan:
+    """The state trajectory of one successful MPC solve: nodes k = 0…N at `stamp_s + k·step_s`.
+
+    v and δ are piecewise linear between the nodes (the inputs a, δ̇ are constant over a
+    step), so linear interpolation gives the planned command exactly at any offset; x, y, ψ
+    interpolated linearly are the predicted pose to within ~(v·Δ)²·κ/8 (sub-millimetre).
+    """
+
+    stamp_s: float  # when it was made (the pose stamp of the solve)
+    step_s: float  # node spacing (`mpc_step_s`)
+    speed_mps: FloatArray  # (N+1,) commanded wheel speed v_k
+    steer_rad: FloatArray  # (N+1,) bicycle steering δ_k
+    poses: FloatArray  # (N+1, 3) x, y, ψ
+
+    @property
+    def horizon_s(self) -> float:
+        """How far ahead of `stamp_s` it reaches."""
+        return self.step_s * (self.speed_mps.shape[0] - 1)
+
+    def _node(self, offset_s: float) -> tuple[int, float]:
+        position = min(max(offset_s / self.step_s, 0.0), self.speed_mps.shape[0] - 1.0)
+        k = min(int(position), self.speed_mps.shape[0] - 2)
+        return k, position - k
+
+    def command_at(self, offset_s: float) -> tuple[float, float]:
+        """(v, δ) planned `offset_s` after `stamp_s` (clamped to the horizon)."""
+        k, f = self._node(offset_s)
+        v, d = self.speed_mps, self.steer_rad
+        return float(v[k] + f * (v[k + 1] - v[k])), float(d[k] + f * (d[k + 1] - d[k]))
+
+    def pose_at(self, offset_s: float) -> tuple[float, float, float]:
+        """The pose (x, y, ψ) predicted `offset_s` after `stamp_s` (clamped to the horizon)."""
+        k, f = self._node(offset_s)
+        a, b = self.poses[k], self.poses[k + 1]
+        return (
+            float(a[0] + f * (b[0] - a[0])),
+            float(a[1] + f * (b[1] - a[1])),
+            float(a[2] + f * (b[2] - a[2])),
+        )
+
+
+@dataclass(frozen=True)
 class ControlResult:
     """One MPC solve: the command for this tick and the plan it starts."""
 
@@ -361,6 +407,7 @@ class ControlResult:
     solve_time_s: float
     iterations: int
     note: str = ""
+    plan: Plan | None = None  # the whole trajectory (ok only)
 
 
 class ModelPredictiveController:
@@ -515,7 +562,15 @@ class ModelPredictiveController:
         acceleration, steer_rate = z[_NX], z[_NX + 1]
         speed = min(max(x0[3] + acceleration * self.tick_s, 0.0), self.max_speed_mps)
         steer = min(max(x0[4] + steer_rate * self.tick_s, -self.max_steer_rad), self.max_steer_rad)
-        return ControlResult(True, float(speed), float(steer), elapsed, iterations)
+        nodes = np.concatenate((z, np.zeros(_NU))).reshape(self.steps + 1, _NX + _NU)
+        plan = Plan(
+            stamp_s,
+            self.dt_s,
+            np.clip(nodes[:, 3], 0.0, self.max_speed_mps),
+            np.clip(nodes[:, 4], -self.max_steer_rad, self.max_steer_rad),
+            nodes[:, :3].copy(),
+        )
+        return ControlResult(True, float(speed), float(steer), elapsed, iterations, plan=plan)
 
 
 # --- the tracker -------------------------------------------------------------------------------
@@ -527,6 +582,8 @@ class RhecCounters:
 
     ticks: int = 0
     solves: int = 0  # MPC solves attempted
+    plan_ticks: int = 0  # ticks driven from the last plan, without a solve
+    replans: int = 0  # solves brought forward: the pose left the plan (`replan_deviation_m`)
     failures: int = 0  # MPC solves that failed (no success, exception, non-finite)
     overruns: int = 0  # ticks whose solves overran `solve_budget_ms`
     fallback_ticks: int = 0  # ticks driven by the fallback tracker
@@ -554,6 +611,8 @@ class RhecTiming:
     total_s: float = 0.0  # from the start of `update` to the decision (what the budget bounds)
     estimation_iterations: int = 0
     control_iterations: int = 0
+    solved: bool = False  # whether this tick solved the MPC (else: from the plan, or neither)
+    plan_offset_s: float = 0.0  # plan time of the command driven (≤ the plan's horizon)
 
 
 @dataclass(frozen=True)
@@ -573,7 +632,9 @@ class RhecTracker:
         settings: `[control.rhec]`.
         swerve: the platform; its geometry and `ackermann_max_steer_angle` fix the bicycle.
         fallback: the tracker that drives a tick whose solve failed or overran (pure pursuit).
-        tick_s: the control loop period (s): how long this tick's command holds.
+        tick_s: the control loop period (s): how long this tick's command holds. A
+            `solve_period_s` shorter than it means a solve every tick (`solve_period_s`
+            property: the period in effect).
     Raises:
         ValueError: the front modules are not ahead of the rear axle.
         RuntimeError: casadi cannot build a solver (e.g. JIT without a C compiler).
@@ -593,6 +654,7 @@ class RhecTracker:
         self.geometry = AckermannGeometry.from_swerve(swerve)
         self.fallback = fallback
         self.tick_s = tick_s
+        self.solve_period_s = max(settings.solve_period_s, tick_s)
         self.build_count = 0
         self._estimator = MovingHorizonEstimator(settings, self.geometry)
         self._controller = ModelPredictiveController(settings, self.geometry, tick_s)
@@ -617,6 +679,9 @@ class RhecTracker:
         self._last_fallback_s: float | None = None
         self._last_fallback_note = ""
         self._falling_back = False
+        self._plan: Plan | None = None  # the last successful solve's, None after a fallback
+        self._plan_speed_ref = 0.0
+        self._next_solve_s = -math.inf
 
     # --- public ------------------------------------------------------------------------------
 
@@ -640,6 +705,10 @@ class RhecTracker:
         """Wall times of the last tick."""
         return self._timing
 
+    def last_plan(self) -> Plan | None:
+        """The plan the ticks between solves drive (None before a solve or after a fallback)."""
+        return self._plan
+
     def health(self) -> RhecHealth:
         """Degraded while a fallback tick lies within `health_hold_s`, with its note."""
         if self._last_fallback_s is not None and (
@@ -650,23 +719,26 @@ class RhecTracker:
         return RhecHealth(True, "ok", "", self._counters)
 
     def inject_failure(self, ticks: int = 1) -> None:
-        """Fail the next `ticks` solves on purpose (tests, the bench's `tracker_failure`):
-        those ticks fall back exactly as after a real failure."""
+        """Fail the next `ticks` ticks on purpose (tests, the bench's `tracker_failure`),
+        solve ticks and plan ticks alike: those ticks fall back exactly as after a real
+        failure (and the plan is dropped)."""
         self._forced_failures += max(ticks, 0)
 
     def update(self, pose: Pose, path: Path, speed_ref_mps: float) -> TrackerOutput:
-        """One tick: estimate, plan, command (see the module docstring).
+        """One tick: estimate, plan or follow the plan, command (see the module docstring).
 
         Returns the twist (vx = wheel speed, vy = −ω·x_rear, ω) with status OK, GOAL_REACHED,
         NO_PATH or FALLBACK (with the reason in `note`).
         """
         start = time.perf_counter()
         stamp = pose.stamp_s
+        previous_stamp = self._last_stamp_s
         self._count(ticks=1)
         geometry = self._geometry_of(path)
         self._advance_inputs(stamp)
         self._last_stamp_s = stamp
         if geometry is None:
+            self._plan = None
             self._command(0.0, self._steer)
             return zero_output(stamp, TrackerStatus.NO_PATH, "rhec: path too short")
         projection = geometry.project(
@@ -675,53 +747,72 @@ class RhecTracker:
         self._s_hint_m = projection.s_m
         committed = self._record(pose)
         if geometry.length_m - projection.s_m <= self.settings.goal_tolerance_m:
+            self._plan = None
             self._command(0.0, self._steer)
             output = zero_output(stamp, TrackerStatus.GOAL_REACHED, "rhec: goal reached")
             return replace(output, cross_track_m=projection.cross_track_m)
         estimation = self._estimate() if committed else None
-        x0 = np.array([pose.x_m, pose.y_m, pose.yaw_rad, self._speed, self._steer])
-        reference = reference_window(
-            geometry,
-            projection.s_m,
-            max(speed_ref_mps, 0.0),
-            self._controller.steps,
-            self._controller.dt_s,
-            self.settings.max_deceleration_mps2,
-            pose.yaw_rad,
-        )
+        speed_ref = max(speed_ref_mps, 0.0)
         budget_s = 1e-3 * self.settings.solve_budget_ms
         failure = ""
         control: ControlResult | None = None
+        planned: tuple[float, float] | None = None
+        offset = 0.0
         if self._forced_failures > 0:
             self._forced_failures -= 1
             self._count(injected_failures=1)
             failure = "rhec: injected failure"
+        elif self._follows_plan(pose, speed_ref, estimation is not None):
+            assert self._plan is not None
+            offset = stamp - self._plan.stamp_s + self.tick_s
+            planned = self._rate_limited(*self._plan.command_at(offset), stamp, previous_stamp)
         elif time.perf_counter() - start > budget_s:
             self._count(overruns=1)
             failure = "rhec: estimation overran the budget"
         else:
+            x0 = np.array([pose.x_m, pose.y_m, pose.yaw_rad, self._speed, self._steer])
+            reference = reference_window(
+                geometry,
+                projection.s_m,
+                speed_ref,
+                self._controller.steps,
+                self._controller.dt_s,
+                self.settings.max_deceleration_mps2,
+                pose.yaw_rad,
+            )
             control = self._controller.solve(stamp, x0, reference, self._slip)
             self._count(solves=1)
             if not control.ok:
                 self._count(failures=1)
                 failure = f"rhec: {control.note}"
+            else:
+                planned, offset = (control.speed_mps, control.steer_rad), self.tick_s
         total = time.perf_counter() - start
         if not failure and total > budget_s:
             self._count(overruns=1)
-            failure = f"rhec: solve took {1e3 * total:.1f} ms > {self.settings.solve_budget_ms} ms"
+            what = "solve" if control is not None else "plan tick"
+            failure = f"rhec: {what} took {1e3 * total:.1f} ms > {self.settings.solve_budget_ms} ms"
         self._timing = RhecTiming(
             estimation.solve_time_s if estimation else 0.0,
             control.solve_time_s if control else 0.0,
             total,
             estimation.iterations if estimation else 0,
             control.iterations if control else 0,
+            control is not None,
+            offset,
         )
         if failure:
             return self._fall_back(pose, path, speed_ref_mps, failure, total)
-        assert control is not None
+        assert planned is not None
+        if control is not None:
+            self._plan = control.plan
+            self._plan_speed_ref = speed_ref
+            self._next_solve_s = stamp + self.solve_period_s
+        else:
+            self._count(plan_ticks=1)
         self._falling_back = False
-        self._command(control.speed_mps, control.steer_rad)
-        vx, vy, w = self.geometry.twist(control.speed_mps, control.steer_rad)
+        self._command(*planned)
+        vx, vy, w = self.geometry.twist(*planned)
         if self.settings.warm_fallback:
             # Shadow tick, outside the budget: the fallback's rate limits and integrators
             # follow the drive, so taking over is bumpless (its output is discarded).
@@ -735,6 +826,51 @@ class RhecTracker:
         )
 
     # --- internals ---------------------------------------------------------------------------
+
+    def _follows_plan(self, pose: Pose, speed_ref_mps: float, estimated: bool) -> bool:
+        """Whether this tick drives the last plan instead of solving: there is one (from a
+        successful solve, not dropped by a fallback, path change or reset), for this speed
+        reference, covering this tick's command, the pose is still on it, and the next solve
+        is not due. A solve falling due on a tick that already ran the MHE waits one tick (unless
+        solving every tick), so the two solves share no tick (they settle one tick apart)."""
+        plan = self._plan
+        if plan is None or speed_ref_mps != self._plan_speed_ref:
+            return False
+        age = pose.stamp_s - plan.stamp_s
+        horizon = plan.horizon_s + 1e-9
+        if not (age >= 0.0 and age + self.tick_s <= horizon):
+            return False  # expired (or from the future): never driven
+        late = pose.stamp_s - self._next_solve_s
+        deferrable = (
+            estimated
+            and self.solve_period_s > 1.5 * self.tick_s  # not when solving every tick
+            and late < 0.5 * self.tick_s
+            and age + 2.0 * self.tick_s <= horizon
+        )
+        if late >= -0.5 * self.tick_s and not deferrable:
+            return False  # due: the tick nearest the due time solves (stamps jitter)
+        deviation = self.settings.replan_deviation_m
+        if deviation > 0.0:
+            x, y, _ = plan.pose_at(age)
+            if math.hypot(pose.x_m - x, pose.y_m - y) > deviation:
+                self._count(replans=1)
+                return False
+        return True
+
+    def _rate_limited(
+        self, speed_mps: float, steer_rad: float, stamp_s: float, previous_s: float | None
+    ) -> tuple[float, float]:
+        """A planned command within the speed and steering rate limits of the last command
+        over the time since it (and within their bounds)."""
+        dt = stamp_s - previous_s if previous_s is not None else self.tick_s
+        dt = dt if dt > 0.0 else self.tick_s
+        settings, limit = self.settings, self._controller.max_steer_rad
+        low = self._speed - settings.max_deceleration_mps2 * dt
+        high = self._speed + settings.max_acceleration_mps2 * dt
+        speed = min(max(speed_mps, low, 0.0), high, settings.max_speed_mps)
+        rate = math.radians(settings.max_steer_rate_degps) * dt
+        steer = min(max(steer_rad, self._steer - rate, -limit), self._steer + rate, limit)
+        return speed, steer
 
     def _reset_state(self) -> None:
         self._s_hint_m = None
@@ -750,6 +886,9 @@ class RhecTracker:
         self._last_fallback_s = None
         self._last_fallback_note = ""
         self._falling_back = False
+        self._plan = None
+        self._plan_speed_ref = 0.0
+        self._next_solve_s = -math.inf
 
     def _count(self, **increments: int) -> None:
         values = {key: getattr(self._counters, key) + value for key, value in increments.items()}
@@ -763,6 +902,7 @@ class RhecTracker:
             return self._path_geometry
         self._path_points = points
         self._s_hint_m = None
+        self._plan = None  # planned along another path
         try:
             self._path_geometry = PathGeometry(points)
         except ValueError:
@@ -855,6 +995,7 @@ class RhecTracker:
         self._falling_back = True
         self._count(fallback_ticks=1)
         self._controller.reset()
+        self._plan = None  # the fallback drives off it: the next tick solves
         note = f"{reason}; {self.fallback.name} fallback"
         self._last_fallback_s = pose.stamp_s
         self._last_fallback_note = note

@@ -2,8 +2,9 @@
 
 Receding-horizon estimation and control: a moving-horizon estimator (MHE) fits the slip
 parameters to the last `estimation_window_points` poses, then a model-predictive controller
-(MPC) plans `horizon_steps` steps of `mpc_step_s` with that slip and drives the first one.
-Both casadi problems are built once at start-up from these settings; nothing here is live.
+(MPC) plans `horizon_steps` steps of `mpc_step_s` with that slip, re-solved every
+`solve_period_s`; the ticks in between drive the last plan. Both casadi problems are built
+once at start-up from these settings; nothing here is live.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from __future__ import annotations
 from typing import Literal
 
 from swagbot_hw.config.fields import Section, setting
+from swagbot_hw.errors import ConfigProblem
 
 
 class RhecSettings(Section):
@@ -25,6 +27,20 @@ class RhecSettings(Section):
         "MPC step, decoupled from the 50 Hz tick so the horizon sees the path ahead.",
         ge=0.02,
         le=0.5,
+    )
+    solve_period_s: float = setting(
+        0.1,
+        "MPC re-solve period; the ticks in between drive the last plan (interpolated). At "
+        "least the control tick (shorter: every tick), at most horizon_steps × mpc_step_s.",
+        ge=0.02,
+        le=0.5,
+    )
+    replan_deviation_m: float = setting(
+        0.1,
+        "Re-solve before solve_period_s when the pose is this far from the plan's prediction "
+        "(a localisation jump, a push); 0: only on the period.",
+        ge=0.0,
+        le=5.0,
     )
     estimation_window_points: int = setting(
         10,
@@ -169,3 +185,19 @@ class RhecSettings(Section):
     health_hold_s: float = setting(
         1.0, "Health stays degraded this long after the last fallback tick.", ge=0.0, le=60.0
     )
+
+    def cross_check(self, path: str) -> list[ConfigProblem]:
+        """The re-solve period against the horizon (the tick is checked by the tracker)."""
+        problems: list[ConfigProblem] = []
+        horizon_s = self.horizon_steps * self.mpc_step_s
+        if self.solve_period_s > horizon_s + 1e-9:
+            problems.append(
+                ConfigProblem(
+                    f"{path}.solve_period_s",
+                    f"{self.solve_period_s:g}",
+                    f"longer than the MPC horizon ({horizon_s:g} s): the ticks before the next "
+                    "solve would have no plan to drive",
+                    f"solve_period_s ≤ horizon_steps × mpc_step_s = {horizon_s:g}",
+                )
+            )
+        return problems
