@@ -150,4 +150,4 @@ def test_bus_off_while_driving_stops_and_needs_a_re_arm(
     tracking = report["tracking"]
     assert "goal_reached" not in tracking["statuses"]
     assert tracking["progress_m"] < tracking["path_length_m"] - 5.0
-    assert report["can"]["bus_off"] == 1
+    assert report["can"]["errors"]["bus_off"] == 1

@@ -1,0 +1,1 @@
+"""The simulated world: terrain, crowd, robot body, sensors from the world."""
