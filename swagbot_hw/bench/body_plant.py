@@ -262,12 +262,13 @@ class BodyPlant:
 
     # --- what the sensors see --------------------------------------------------------------
 
-    def _state(self) -> tuple[float, float, float, tuple[float, float, float]]:
+    def state(self) -> tuple[float, float, float, tuple[float, float, float]]:
+        """The true (x, y, yaw, body twist (vx, vy, ω)) now, one consistent snapshot."""
         with self._lock:
             return self.x_m, self.y_m, self.yaw_rad, self.twist
 
     def _world_velocity(self) -> tuple[float, float, float, float, float]:
-        x, y, yaw, (vx, vy, _) = self._state()
+        x, y, yaw, (vx, vy, _) = self.state()
         c, s = math.cos(yaw), math.sin(yaw)
         return x, y, yaw, c * vx - s * vy, s * vx + c * vy
 
@@ -294,7 +295,7 @@ class BodyPlant:
     def imu_state(self, _t_s: float) -> ImuState:
         """What the IMU senses now (NED, body z down), with small gyro and heading noise."""
         x, y, yaw, ve, vn = self._world_velocity()
-        w = self._state()[3][2]
+        w = self.state()[3][2]
         lat, lon, alt = pymap3d.enu2geodetic(x, y, 0.0, *self.origin, deg=True)
         heading = (math.pi / 2 - yaw + self._rng.normal(0.0, math.radians(0.2))) % math.tau
         return ImuState(

@@ -4,17 +4,20 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
 import pymap3d
 
 from control import reference_paths
-from swagbot_hw.bench.body_plant import add_body_plant
+from swagbot_hw.bench.body_plant import BodyPlant, add_body_plant
 from swagbot_hw.bench.plant import Plant
 from swagbot_hw.bench.registry import Scenario, register_report_section, register_scenario
 from swagbot_hw.messages import Mission, Waypoint
+
+if TYPE_CHECKING:
+    from swagbot_hw.bench.world_plant import WorldPlant
 
 #: Config sections of the devices the plant can emulate; a scenario without a device's
 #: emulator turns that device off in the controller (nothing is connected).
@@ -44,23 +47,41 @@ def _idle(plant: Plant) -> None:
     _without(plant, *DEVICE_SECTIONS)
 
 
-def _static(plant: Plant, mission: Mission = STATIC_MISSION, *, moving: bool = False) -> None:
+WorldFactory = Callable[[Plant, BodyPlant], "WorldPlant"]
+
+
+def _static(
+    plant: Plant,
+    mission: Mission = STATIC_MISSION,
+    *,
+    moving: bool = False,
+    world: WorldFactory | None = None,
+) -> None:
     """A static scene seen through every emulated sensor; the controller holds. With
-    `moving`, the body plant drives the GNSS and IMU emulators from the wheels' motion."""
+    `moving`, the body plant drives the GNSS and IMU emulators from the wheels' motion; with
+    `world`, the LiDAR sees that world (terrain, crowd) from the body's true pose."""
     from drivers.vlp16_device import StaticScene
     from swagbot_hw.bench.camera_plant import add_camera_source
     from swagbot_hw.bench.gnss_imu_plant import add_gnss_emulator, add_imu_emulator
     from swagbot_hw.bench.lidar_plant import add_lidar_emulator
     from swagbot_hw.bench.obstacles import PopupScene
 
-    # Moving, the sensor-fixed static scene would travel with the robot (the world arrives
-    # with the world simulation): the courses are driven on open ground.
-    scene = PopupScene(StaticScene() if moving else None)
-    plant.world["lidar_scene"] = scene
-    emulator = add_lidar_emulator(
-        plant, plant.config.lidar, caster=scene, record_path=plant.record_path("lidar.pcap")
-    )
-    emulator.on_sent = scene.on_sent
+    body = add_body_plant(plant) if moving else None
+    if world is not None:
+        assert body is not None
+        caster = world(plant, body).caster
+        emulator = add_lidar_emulator(
+            plant, plant.config.lidar, caster=caster, record_path=plant.record_path("lidar.pcap")
+        )
+    else:
+        # Moving, the sensor-fixed static scene would travel with the robot: without a world
+        # the courses are driven on open ground.
+        scene = PopupScene(StaticScene() if moving else None)
+        plant.world["lidar_scene"] = scene
+        emulator = add_lidar_emulator(
+            plant, plant.config.lidar, caster=scene, record_path=plant.record_path("lidar.pcap")
+        )
+        emulator.on_sent = scene.on_sent
     plant.world["lidar_emulator"] = emulator
     add_camera_source(plant, plant.config.camera)
     from swagbot_hw.bench.can_plant import add_can_emulators
@@ -72,7 +93,6 @@ def _static(plant: Plant, mission: Mission = STATIC_MISSION, *, moving: bool = F
         plant.world["gcs"] = add_bench_gcs(
             plant, mission, record_dir=plant.record_dir, start_mission=moving
         )
-    body = add_body_plant(plant) if moving else None
     plant.world["gnss_emulator"] = add_gnss_emulator(
         plant,
         plant.config.gnss,
@@ -123,14 +143,16 @@ def course_mission(plant: Plant, points_m: npt.NDArray[np.float64]) -> tuple[Mis
 
 
 def _course(
-    plant: Plant, build: Callable[[reference_paths.Start], npt.NDArray[np.float64]]
+    plant: Plant,
+    build: Callable[[reference_paths.Start], npt.NDArray[np.float64]],
+    world: WorldFactory | None = None,
 ) -> None:
     from swagbot_hw.bench.body_plant import TrackingRecorder
 
     heading_deg = plant.config.gnss.emulator.heading_deg
     start = (0.0, 0.0, math.remainder(math.pi / 2 - math.radians(heading_deg), math.tau))
     mission, polyline = course_mission(plant, build(start))
-    _static(plant, mission, moving=True)
+    _static(plant, mission, moving=True, world=world)
     plant.world["body"].tracking = TrackingRecorder(polyline, plant.config.control.cruise_speed_mps)
 
 
@@ -152,6 +174,40 @@ def _track(plant: Plant) -> None:
     _course(plant, build)
 
 
+#: The `crowd` scenario: a 40 m course through a crowd in a 20 × 30 m area starting 5 m ahead.
+CROWD_COURSE_M = 40.0
+CROWD_AREA_M = (20.0, 30.0)
+CROWD_AREA_AHEAD_M = 5.0
+
+
+def _crowd(plant: Plant) -> None:
+    """A 40 m straight course on flat ground through an ORCA crowd; no local planner yet:
+    the fail-safe alone keeps the robot off people (the paper's fail-safe-only baseline)."""
+    from swagbot_hw.bench.world_plant import add_world_plant
+    from swagbot_hw.sim.crowd import FieldBounds
+    from swagbot_hw.sim.terrain import Heightmap, TerrainMap
+
+    heading_deg = plant.config.gnss.emulator.heading_deg
+    yaw = math.remainder(math.pi / 2 - math.radians(heading_deg), math.tau)
+
+    def world(plant: Plant, body: BodyPlant) -> WorldPlant:
+        # The crowd's area ahead along the course (its bounding box for oblique headings).
+        width, length = CROWD_AREA_M
+        ahead = np.array([math.cos(yaw), math.sin(yaw)])
+        side = np.array([-ahead[1], ahead[0]])
+        corners = [
+            ahead * (CROWD_AREA_AHEAD_M + a) + side * b
+            for a in (0.0, length)
+            for b in (-width / 2, width / 2)
+        ]
+        low, high = np.min(corners, axis=0), np.max(corners, axis=0)
+        bounds = FieldBounds(float(low[0]), float(low[1]), float(high[0]), float(high[1]))
+        flat = Heightmap.plane((200.0, 200.0), 2.0)
+        return add_world_plant(plant, body, TerrainMap(flat), bounds)
+
+    _course(plant, lambda start: reference_paths.straight(CROWD_COURSE_M, start), world)
+
+
 def _tracking_section(plant: Plant) -> dict[str, Any]:
     body = plant.world.get("body")
     if body is None or body.tracking is None:
@@ -160,6 +216,16 @@ def _tracking_section(plant: Plant) -> dict[str, Any]:
 
 
 register_report_section(_tracking_section)
+
+
+def _world_section(plant: Plant) -> dict[str, Any]:
+    world = plant.world.get("world")
+    if world is None:
+        return {}
+    return {"collisions": world.collisions}
+
+
+register_report_section(_world_section)
 
 
 def _obstacle(plant: Plant) -> None:
@@ -198,6 +264,16 @@ register_scenario(
         "Like straight on the tracking course: 10 m straight, a 20 m-radius 90° arc, a 3 m "
         "lane change and an 8 m-radius figure eight (≈170 m; --duration 200 for all of it).",
         _track,
+    )
+)
+register_scenario(
+    Scenario(
+        "crowd",
+        "A 40 m straight course on flat ground through an ORCA crowd (`[sim.crowd]`: "
+        "density_m2 per agent in a 20 × 30 m area 5 m ahead); the LiDAR sees the crowd; with "
+        "no local planner yet the fail-safe alone keeps the robot off people. The report adds "
+        "`collisions` and `world.crowd` (min agent distance beyond the body).",
+        _crowd,
     )
 )
 register_scenario(

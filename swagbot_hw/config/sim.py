@@ -45,6 +45,12 @@ class CrowdSettings(Section):
         paper="§4.2",
     )
 
+    robot_visible: bool = setting(
+        True,
+        "Agents see the robot and avoid it (taking the whole avoidance: the robot runs no "
+        "ORCA); false: they walk as if it were not there.",
+    )
+
     def cross_check(self, path: str) -> list[ConfigProblem]:
         if self.agent_min_speed_mps > self.agent_max_speed_mps:
             return [

@@ -151,3 +151,20 @@ def test_bus_off_while_driving_stops_and_needs_a_re_arm(
     assert "goal_reached" not in tracking["statuses"]
     assert tracking["progress_m"] < tracking["path_length_m"] - 5.0
     assert report["can"]["errors"]["bus_off"] == 1
+
+
+def test_crowd_scenario_the_lidar_sees_the_crowd_and_the_failsafe_keeps_people_clear(
+    swagbot_cmd: list[str], tmp_path: Path
+) -> None:
+    report = run(swagbot_cmd, tmp_path, "--scenario", "crowd", "--duration", "25")
+    crowd = report["world"]["crowd"]
+    assert crowd["agents"] == 60  # 20 × 30 m at 10 m² per agent
+    assert crowd["steps"] > 200  # 10 Hz for most of the run
+    # Without a local planner only the fail-safe stands between the robot and the crowd: it
+    # trips on agents ahead (as seen through the emulated VLP-16's packets) and releases.
+    trips = [e for e in events_of(report, "failsafe") if e["action"] == "trip"]
+    assert trips
+    assert report["collisions"] == 0
+    assert crowd["min_agent_distance_m"] >= 0.0  # never inside the body
+    assert report["topics"]["lidar_packets"]["rate_hz"] > 700.0  # the plant kept up
+    assert report["safety"]["failsafe"]["dropped_packets"] == 0

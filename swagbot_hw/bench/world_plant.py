@@ -1,0 +1,185 @@
+"""The simulated world on the bench: terrain, an ORCA crowd, and the LiDAR's view of both.
+
+`WorldPlant` ties the world pieces of `swagbot_hw/sim/` to the body plant:
+
+- the **LiDAR emulator** casts its rays with a `WorldCaster` over the terrain map, posed at
+  the body's true pose standing on the terrain, seeing the crowd as vertical cylinders;
+- the **crowd** (`sim/crowd.py`, `[sim.crowd]`) steps at `step_hz` in its own thread with the
+  robot as a passive body (visible or not, `sim.crowd.robot_visible`);
+- **ground truth** for the report: `collisions` (onsets of an agent overlapping the robot's
+  body disc) and `crowd.min_agent_distance_m` (closest agent centre beyond the body radius,
+  the paper's "distance to closest agent").
+
+The controller sees none of it but through the LiDAR packets (and, later, the camera).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from swagbot_hw.bench.body_plant import BodyPlant
+from swagbot_hw.bench.plant import Plant
+from swagbot_hw.sim.crowd import Crowd, FieldBounds, RobotBody
+from swagbot_hw.sim.raycast import Pose, WorldCaster
+from swagbot_hw.sim.terrain import Heightmap, TerrainMap
+
+log = logging.getLogger(__name__)
+
+#: Height of the agents' cylinders (m): people and cattle stand about this tall.
+AGENT_HEIGHT_M = 1.7
+
+
+class WorldPlant:
+    """Terrain + crowd + the LiDAR's caster (an `Emulator` of the plant)."""
+
+    name = "world"
+
+    def __init__(
+        self,
+        plant: Plant,
+        body: BodyPlant,
+        terrain: TerrainMap,
+        crowd: Crowd | None,
+        *,
+        robot_visible: bool = True,
+        step_hz: float = 10.0,
+    ) -> None:
+        self.plant = plant
+        self.body = body
+        self.terrain = terrain
+        self.crowd = crowd
+        self.robot_visible = robot_visible
+        self.step_hz = step_hz
+        self.robot_radius_m = plant.config.robot.body_radius_m
+        self._lock = threading.Lock()
+        self._agents = self._agent_rows()
+        self.caster = WorldCaster(terrain, pose=self.pose_at, agents=self.agents_at)
+        self.collisions = 0
+        self.min_agent_distance_m = math.inf
+        self.steps = 0
+        self.infeasible_agent_steps = 0
+        self._touching: npt.NDArray[np.bool_] = np.zeros(0 if crowd is None else crowd.count, bool)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    # --- what the sensors read ---------------------------------------------------------------
+
+    def pose_at(self, _stamp_s: float) -> Pose:
+        """The robot's true pose standing on the terrain."""
+        x, y, yaw, _ = self.body.state()
+        return Pose.on_terrain(self.terrain.heightmap, x, y, yaw)
+
+    def agents_at(self, _stamp_s: float) -> npt.NDArray[np.float64]:
+        """The crowd as cylinder rows (x, y, radius, height)."""
+        with self._lock:
+            return self._agents
+
+    def _agent_rows(self) -> npt.NDArray[np.float64]:
+        if self.crowd is None or self.crowd.count == 0:
+            return np.zeros((0, 4))
+        rows = np.empty((self.crowd.count, 4))
+        rows[:, :2] = self.crowd.positions_m
+        rows[:, 2] = self.crowd.radii_m
+        rows[:, 3] = AGENT_HEIGHT_M
+        return rows
+
+    # --- lifecycle ---------------------------------------------------------------------------
+
+    def start(self) -> None:
+        """Start stepping the crowd (nothing to do without one)."""
+        if self.crowd is None:
+            return
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="plant-crowd", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        """Stop the crowd thread (idempotent)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(2.0)
+            self._thread = None
+
+    def _run(self) -> None:
+        period_s = 1.0 / self.step_hz
+        while not self._stop.wait(period_s):
+            self.step(period_s)
+
+    def step(self, dt_s: float) -> None:
+        """One crowd step against the robot's true position, then the ground-truth checks."""
+        assert self.crowd is not None
+        x, y, yaw, (vx, vy, _) = self.body.state()
+        c, s = math.cos(yaw), math.sin(yaw)
+        robot = RobotBody((x, y), (c * vx - s * vy, s * vx + c * vy), self.robot_radius_m)
+        report = self.crowd.step(dt_s, robot=robot, robot_visible=self.robot_visible)
+        rows = self._agent_rows()
+        with self._lock:
+            self._agents = rows
+        self.steps += 1
+        self.infeasible_agent_steps += report.infeasible_count
+        if rows.shape[0] == 0:
+            return
+        centre_m = np.hypot(rows[:, 0] - x, rows[:, 1] - y)
+        self.min_agent_distance_m = min(
+            self.min_agent_distance_m, float(np.min(centre_m)) - self.robot_radius_m
+        )
+        touching = centre_m < rows[:, 2] + self.robot_radius_m
+        self.collisions += int(np.count_nonzero(touching & ~self._touching))
+        self._touching = touching
+
+    def report(self) -> dict[str, Any]:
+        """Ground truth: collisions and the crowd's figures."""
+        heightmap: Heightmap = self.terrain.heightmap
+        crowd: dict[str, Any] = {}
+        if self.crowd is not None:
+            crowd = {
+                "agents": self.crowd.count,
+                "steps": self.steps,
+                "min_agent_distance_m": (
+                    round(self.min_agent_distance_m, 3)
+                    if math.isfinite(self.min_agent_distance_m)
+                    else None
+                ),
+                "infeasible_agent_steps": self.infeasible_agent_steps,
+                "robot_visible": self.robot_visible,
+            }
+        return {
+            "terrain": {
+                "relief_m": round(heightmap.relief_m, 3),
+                "max_slope_deg": round(math.degrees(heightmap.max_slope_rad), 2),
+            },
+            "crowd": crowd,
+            "rays_cast": self.caster.rays,
+        }
+
+
+def add_world_plant(
+    plant: Plant,
+    body: BodyPlant,
+    terrain: TerrainMap,
+    bounds: FieldBounds | None,
+) -> WorldPlant:
+    """Add terrain and (with `bounds`) the `[sim.crowd]` crowd in them to the plant."""
+    settings = plant.config.sim.crowd
+    crowd = None
+    if bounds is not None:
+        crowd = Crowd(
+            bounds,
+            np.random.default_rng(plant.seed + 11),
+            density_m2=settings.density_m2,
+            agent_radius_m=settings.agent_radius_m,
+            agent_min_speed_mps=settings.agent_min_speed_mps,
+            agent_max_speed_mps=settings.agent_max_speed_mps,
+            neighbour_distance_m=settings.neighbour_distance_m,
+            posts=None,
+        )
+    world = WorldPlant(plant, body, terrain, crowd, robot_visible=settings.robot_visible)
+    plant.add_emulator(world)
+    plant.world["world"] = world
+    return world
