@@ -96,7 +96,7 @@ def test_control_exception_fails_the_run(swagbot_cmd: list[str], tmp_path: Path)
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["--scenario", "nowhere"], "--scenario nowhere: unknown scenario (available: idle"),
+        (["--scenario", "nowhere"], "--scenario nowhere: unknown scenario (available: crowd, idle"),
         (["--fault", "meteor@1"], "--fault meteor@1: unknown fault"),
         (["--fault", "control_stall"], "expected NAME@T[:D]"),
         (["--fault", "control_stall@x"], "T and D must be numbers"),
@@ -118,7 +118,9 @@ def test_list_faults_and_scenarios(swagbot_cmd: list[str]) -> None:
     assert "control_stall [controller] (default D 0.5 s)" in faults.stdout
     assert "reaction:" in faults.stdout
     scenarios = bench(swagbot_cmd, "--list-scenarios", timeout_s=30)
-    assert scenarios.stdout.startswith("idle: ")
+    names = [line.split(":")[0] for line in scenarios.stdout.splitlines()]
+    assert {"idle", "static", "straight", "track", "obstacle", "crowd", "mission"} <= set(names)
+    assert names == sorted(names)
 
 
 def test_static_scenario_shows_every_device_at_its_rate(
