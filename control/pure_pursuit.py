@@ -250,6 +250,7 @@ class PurePursuitTracker:
         self._last_s_m = math.nan
         self._progress_speed_mps = 0.0
         self._speed_compensation_ratio = 0.0
+        self._turn_side = 0.0  # ±1 while turning back towards a target behind, else 0
         self._pid.reset()
 
     # --- helpers ------------------------------------------------------------------------------
@@ -259,6 +260,7 @@ class PurePursuitTracker:
         if cache is not None and cache.path is path:
             return cache
         self._s_hint_m = None
+        self._turn_side = 0.0
         self._last_s_m = math.nan
         self._pid.forget_derivative()
         try:
@@ -382,6 +384,13 @@ class PurePursuitTracker:
         )
         if speed < speed_ref:
             notes.append(f"curvature {speed / speed_ref:.2f}x")
+        # A corner sharper than the lookahead can round leaves the target abeam or behind:
+        # turn back towards it at the slowest regulated speed.
+        ahead_x, ahead_y = self._target_point(cache, s + horizon)
+        turning_back = to_body_frame(ahead_x - x, ahead_y - y, yaw)[0] <= 0.0
+        if turning_back:
+            speed = min(speed, settings.min_speed_mps)
+            notes.append("turning back to the path")
         approach = approach_limited_speed(
             speed, remaining, settings.approach_distance_m, settings.min_approach_speed_mps
         )
@@ -401,18 +410,36 @@ class PurePursuitTracker:
         x_body, y_body = to_body_frame(target_x - x, target_y - y, yaw)
         curvature = pursuit_curvature(x_body, y_body, self.reference_offset_m)
         heading_error = math.remainder(projection.heading_rad - yaw, math.tau)
+        if x_body <= 0.0 or turning_back:
+            # Pure pursuit's κ = 2y/L² vanishes for a target straight behind: turn hard
+            # towards its side instead (the swerve caps the rate at the steering limit), and
+            # keep that side until the target is ahead again — a target nearly dead behind
+            # would otherwise flip the side every tick and the robot would never turn.
+            if self._turn_side == 0.0:
+                side = y_body if abs(y_body) > 1e-6 else heading_error
+                self._turn_side = math.copysign(1.0, side)
+            curvature = self._turn_side * 2.0 / max(lookahead, 1e-3)
+        else:
+            self._turn_side = 0.0
 
         # Lateral PID: vy (holonomic) or a target shift (ackermann).
         moving = speed > _CRAWL_MPS
-        correction = self._pid.update(error, dt, integrate=moving)
+        turning = self._turn_side != 0.0
+        # Turning back, the cross-track error is that of a corner behind: no PID then (its
+        # integral would otherwise hold the robot straight against the turn).
+        correction = 0.0 if turning else self._pid.update(error, dt, integrate=moving)
         vy = 0.0
         if self.steering_mode == "holonomic":
             vy = correction
-        elif moving:
+        elif moving and not turning:
             curvature += 2.0 * correction / (speed * lookahead)
-        yaw_rate = speed * curvature + settings.heading_kp_coeff * heading_error * min(
-            speed / max(speed_ref, _CRAWL_MPS), 1.0
-        )
+        yaw_rate = speed * curvature
+        if self._turn_side == 0.0:  # turning back, the path's heading here means nothing
+            yaw_rate += (
+                settings.heading_kp_coeff
+                * heading_error
+                * min(speed / max(speed_ref, _CRAWL_MPS), 1.0)
+            )
 
         # Optional speed PI on the measured progress speed (longitudinal slip).
         vx = speed

@@ -270,7 +270,7 @@ class Autopilot:
         self._path, self._geometry = path, geometry
         self._mission_id = id(mission)
         self._active = True
-        self._s_hint = None
+        self._s_hint = 0.0  # the path starts at the robot (or at its first waypoint)
         self.paths_built += 1
         with self._lock:
             self.trackers[self.tracker_name].reset()

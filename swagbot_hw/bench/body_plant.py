@@ -10,8 +10,10 @@ GNSS emulator's origin.
 
 The GNSS and IMU emulators take their trajectory from here (`gnss_point`, `imu_state`), with
 noise of the configured size on what they report; the true pose goes only to the report's
-`tracking` section and never to the controller. Ground is flat (terrain joins with the world
-simulation); the GNSS antenna sits at the body origin.
+`tracking` section and never to the controller. With a world (`heightmap` set), the body
+stands on the terrain: GNSS height and IMU roll and pitch follow it. The motion itself is
+planar (slope does not change the wheels' speed or the slip yet); the GNSS antenna sits at the
+body origin.
 
 Datagram: little-endian `<d4d4d` = sender's monotonic stamp (s), four steering angles (rad),
 four wheel speeds (m/s), `MODULE_NAMES` order.
@@ -26,7 +28,7 @@ import select
 import socket
 import struct
 import threading
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
@@ -39,6 +41,9 @@ from control.vehicle_model import SlipParameters, integrate_pose
 from drivers.gnss_nmea import FixQuality, TrajectoryPoint
 from drivers.orientus_anpp import ImuState
 from swagbot_hw.bench.plant import Plant
+
+if TYPE_CHECKING:
+    from swagbot_hw.sim.terrain import Heightmap
 
 log = logging.getLogger(__name__)
 
@@ -97,7 +102,7 @@ class TrackingRecorder:
         self.moving_mps = moving_mps
         self.end_margin_m = end_margin_m
         self.settle_s = settle_s
-        self._s_hint: float | None = None
+        self._s_hint = 0.0  # courses start where the robot stands
         self._moving_since_s: float | None = None
         self.cross_track_m: list[float] = []
         self.speed_error_mps: list[float] = []
@@ -166,6 +171,8 @@ class BodyPlant:
         self.states_received = 0
         self.bad_datagrams = 0
         self.tracking: TrackingRecorder | None = None
+        #: The terrain the body stands on (the world sets it): GNSS height, IMU tilt.
+        self.heightmap: Heightmap | None = None
         self._socket: socket.socket | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -272,13 +279,22 @@ class BodyPlant:
         c, s = math.cos(yaw), math.sin(yaw)
         return x, y, yaw, c * vx - s * vy, s * vx + c * vy
 
+    def ground_pose(self, x_m: float, y_m: float, yaw_rad: float) -> tuple[float, float, float]:
+        """(z, roll, pitch) of the body standing on the terrain at (x, y) (zeros on flat)."""
+        if self.heightmap is None:
+            return 0.0, 0.0, 0.0
+        from swagbot_hw.sim.raycast import Pose
+
+        pose = Pose.on_terrain(self.heightmap, x_m, y_m, yaw_rad)
+        return pose.z_m, pose.roll_rad, pose.pitch_rad
+
     def gnss_point(self, _t_s: float) -> TrajectoryPoint:
         """What the GNSS receiver reports now: the true position with σ-sized noise."""
         x, y, yaw, ve, vn = self._world_velocity()
         sigma = self.horizontal_sigma_m
         noise = self._rng.normal(0.0, sigma, 2)
         lat, lon, alt = pymap3d.enu2geodetic(
-            x + noise[0], y + noise[1], 0.0, *self.origin, deg=True
+            x + noise[0], y + noise[1], self.ground_pose(x, y, yaw)[0], *self.origin, deg=True
         )
         heading = math.degrees(math.pi / 2 - yaw + self._rng.normal(0.0, math.radians(0.1)))
         return TrajectoryPoint(
@@ -296,9 +312,12 @@ class BodyPlant:
         """What the IMU senses now (NED, body z down), with small gyro and heading noise."""
         x, y, yaw, ve, vn = self._world_velocity()
         w = self.state()[3][2]
-        lat, lon, alt = pymap3d.enu2geodetic(x, y, 0.0, *self.origin, deg=True)
+        z, roll, pitch = self.ground_pose(x, y, yaw)
+        lat, lon, alt = pymap3d.enu2geodetic(x, y, z, *self.origin, deg=True)
         heading = (math.pi / 2 - yaw + self._rng.normal(0.0, math.radians(0.2))) % math.tau
         return ImuState(
+            roll_rad=roll,
+            pitch_rad=-pitch,  # ANPP: nose up positive; base (about y left): nose down positive
             heading_rad=heading,
             angular_velocity_radps=(0.0, 0.0, -w + self._rng.normal(0.0, 0.002)),
             lat_rad=math.radians(float(lat)),

@@ -49,6 +49,9 @@ log = logging.getLogger(__name__)
 
 #: Longest the bench GCS waits for the robot's STANDBY heartbeat before it arms, s.
 READY_TIMEOUT_S = 10.0
+#: How long and how often the built-in GCS asks again for a mission start the robot denied.
+START_TIMEOUT_S = 60.0
+START_RETRY_S = 1.0
 
 GCS_SYSTEM_ID = 255
 GCS_COMPONENT_ID = 190  # MAV_COMP_ID_MISSIONPLANNER, what QGroundControl uses
@@ -338,13 +341,14 @@ class GcsClient:
 
     def _start_mission(self) -> str:
         # As an operator would: a start denied because the robot is not ready yet (no
-        # position in its first seconds) is asked again, for up to READY_TIMEOUT_S.
-        deadline_s = time.monotonic() + READY_TIMEOUT_S
+        # position in its first seconds, someone in front of it) is asked again, every
+        # START_RETRY_S for up to START_TIMEOUT_S.
+        deadline_s = time.monotonic() + START_TIMEOUT_S
         while True:
             answer = self.result_name(self.command(mavlink.MAV_CMD_MISSION_START, 0, 0))
             if answer == "MAV_RESULT_ACCEPTED" or time.monotonic() >= deadline_s:
                 return answer
-            self.pump(0.5)
+            self.pump(START_RETRY_S)
             if self._stop.is_set():
                 return answer
 

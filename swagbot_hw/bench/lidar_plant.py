@@ -46,7 +46,7 @@ log = logging.getLogger(__name__)
 
 LOOPBACK = "127.0.0.1"
 #: Packets whose rays are cast together (≈5 ms of data single return).
-CAST_AHEAD_PACKETS = 4
+CAST_AHEAD_PACKETS = 12
 
 
 def reserve_udp_port(host: str = LOOPBACK) -> int:

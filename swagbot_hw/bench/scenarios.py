@@ -208,6 +208,63 @@ def _crowd(plant: Plant) -> None:
     _course(plant, lambda start: reference_paths.straight(CROWD_COURSE_M, start), world)
 
 
+def waypoint_mission(
+    plant: Plant, points_m: npt.NDArray[np.float64], acceptance_m: float
+) -> Mission:
+    """Local points (the GNSS emulator's origin) as a mission of NAV_WAYPOINTs."""
+    emulator = plant.config.gnss.emulator
+    origin = (emulator.origin_lat_deg, emulator.origin_lon_deg, emulator.origin_alt_m)
+    waypoints = []
+    for x, y in points_m:
+        lat, lon, alt = pymap3d.enu2geodetic(float(x), float(y), 0.0, *origin, deg=True)
+        waypoints.append(Waypoint(float(lat), float(lon), float(alt), acceptance_m))
+    return Mission(0.0, tuple(waypoints))
+
+
+#: Crowd area of the `mission` scenario: the waypoints' bounding box grown by this (m).
+MISSION_CROWD_MARGIN_M = 10.0
+
+
+def _mission(plant: Plant) -> None:
+    """The paper's simulated trial as the stack stands: a 2 ha undulating pasture, 5–12
+    waypoints ≈ 25 m apart, an optional crowd around them; AUTO follows straight legs."""
+    from swagbot_hw.bench.body_plant import TrackingRecorder
+    from swagbot_hw.bench.world_plant import add_world_plant
+    from swagbot_hw.sim.crowd import FieldBounds
+    from swagbot_hw.sim.mission import random_waypoints
+    from swagbot_hw.sim.terrain import PastureSpec, TerrainMap, generate_pasture
+
+    trial, crowd = plant.config.sim.trial, plant.config.sim.crowd
+    heightmap = generate_pasture(PastureSpec(seed=plant.seed))
+    x_min, x_max, y_min, y_max = heightmap.extent_m
+    rng = np.random.default_rng(plant.seed + 5)
+    points = random_waypoints(
+        rng,
+        start_m=(0.0, 0.0),
+        bounds_m=(x_min, x_max, y_min, y_max),
+        min_count=trial.min_waypoints_count,
+        max_count=trial.max_waypoints_count,
+        spacing_m=trial.waypoint_spacing_m,
+    )
+    mission = waypoint_mission(plant, points, trial.waypoint_accuracy_m)
+    course = np.vstack(([0.0, 0.0], points))
+
+    def world(plant: Plant, body: BodyPlant) -> WorldPlant:
+        bounds = None
+        if crowd.enabled:
+            low = np.maximum(course.min(axis=0) - MISSION_CROWD_MARGIN_M, [x_min, y_min])
+            high = np.minimum(course.max(axis=0) + MISSION_CROWD_MARGIN_M, [x_max, y_max])
+            bounds = FieldBounds(float(low[0]), float(low[1]), float(high[0]), float(high[1]))
+        world = add_world_plant(plant, body, TerrainMap(heightmap), bounds)
+        world.set_mission(points, trial.waypoint_accuracy_m)
+        return world
+
+    _static(plant, mission, moving=True, world=world)
+    plant.world["body"].tracking = TrackingRecorder(
+        course, plant.config.control.cruise_speed_mps, end_margin_m=trial.waypoint_accuracy_m
+    )
+
+
 def _tracking_section(plant: Plant) -> dict[str, Any]:
     body = plant.world.get("body")
     if body is None or body.tracking is None:
@@ -222,7 +279,10 @@ def _world_section(plant: Plant) -> dict[str, Any]:
     world = plant.world.get("world")
     if world is None:
         return {}
-    return {"collisions": world.collisions}
+    section: dict[str, Any] = {"collisions": world.collisions}
+    if world.has_mission:
+        section["mission"] = world.mission_report()
+    return section
 
 
 register_report_section(_world_section)
@@ -274,6 +334,17 @@ register_scenario(
         "no local planner yet the fail-safe alone keeps the robot off people. The report adds "
         "`collisions` and `world.crowd` (min agent distance beyond the body).",
         _crowd,
+    )
+)
+register_scenario(
+    Scenario(
+        "mission",
+        "The simulated trial as the stack stands: a generated 2 ha pasture (≤ 5 m relief, "
+        "≤ 6°), 5–12 waypoints ≈ 25 m apart (`[sim.trial]`), an ORCA crowd around them "
+        "(`[sim.crowd]`, off with sim.crowd.enabled=false). No long-term or local planner "
+        "yet: AUTO drives straight legs and the fail-safe stops for agents. The report adds "
+        "`mission` (waypoints, reached, distance, energy, duration) and `collisions`.",
+        _mission,
     )
 )
 register_scenario(

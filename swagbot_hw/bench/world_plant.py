@@ -60,6 +60,7 @@ class WorldPlant:
         self._lock = threading.Lock()
         self._agents = self._agent_rows()
         self.caster = WorldCaster(terrain, pose=self.pose_at, agents=self.agents_at)
+        body.heightmap = terrain.heightmap
         self.collisions = 0
         self.min_agent_distance_m = math.inf
         self.steps = 0
@@ -67,6 +68,16 @@ class WorldPlant:
         self._touching: npt.NDArray[np.bool_] = np.zeros(0 if crowd is None else crowd.count, bool)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._waypoints_m: npt.NDArray[np.float64] = np.zeros((0, 2))
+        self._acceptance_m = 0.0
+        self.reached: list[float] = []  # bench time each waypoint was reached, in order
+        self._moving_since_s: float | None = None
+
+    def set_mission(self, waypoints_m: npt.ArrayLike, acceptance_m: float) -> None:
+        """The mission's waypoints (local, m): the report counts those the true pose reached
+        (within `acceptance_m`, in order)."""
+        self._waypoints_m = np.asarray(waypoints_m, dtype=np.float64).reshape(-1, 2)
+        self._acceptance_m = acceptance_m
 
     # --- what the sensors read ---------------------------------------------------------------
 
@@ -92,9 +103,7 @@ class WorldPlant:
     # --- lifecycle ---------------------------------------------------------------------------
 
     def start(self) -> None:
-        """Start stepping the crowd (nothing to do without one)."""
-        if self.crowd is None:
-            return
+        """Start stepping the world (crowd and mission truth) at `step_hz`."""
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name="plant-crowd", daemon=True)
         self._thread.start()
@@ -112,9 +121,12 @@ class WorldPlant:
             self.step(period_s)
 
     def step(self, dt_s: float) -> None:
-        """One crowd step against the robot's true position, then the ground-truth checks."""
-        assert self.crowd is not None
+        """One world step: mission truth, then the crowd against the robot's true position
+        and the ground-truth checks."""
         x, y, yaw, (vx, vy, _) = self.body.state()
+        self._mission_step(x, y, math.hypot(vx, vy))
+        if self.crowd is None:
+            return
         c, s = math.cos(yaw), math.sin(yaw)
         robot = RobotBody((x, y), (c * vx - s * vy, s * vx + c * vy), self.robot_radius_m)
         report = self.crowd.step(dt_s, robot=robot, robot_visible=self.robot_visible)
@@ -132,6 +144,35 @@ class WorldPlant:
         touching = centre_m < rows[:, 2] + self.robot_radius_m
         self.collisions += int(np.count_nonzero(touching & ~self._touching))
         self._touching = touching
+
+    def _mission_step(self, x_m: float, y_m: float, speed_mps: float) -> None:
+        if not math.isfinite(self.plant.t0_s):
+            return
+        now_s = self.plant.elapsed_s()
+        if self._moving_since_s is None and speed_mps > 0.05:
+            self._moving_since_s = now_s
+        index = len(self.reached)
+        if index < self._waypoints_m.shape[0]:
+            target = self._waypoints_m[index]
+            if math.hypot(target[0] - x_m, target[1] - y_m) <= self._acceptance_m:
+                self.reached.append(now_s)
+
+    @property
+    def has_mission(self) -> bool:
+        """Whether `set_mission` gave waypoints."""
+        return self._waypoints_m.shape[0] > 0
+
+    def mission_report(self) -> dict[str, Any]:
+        """The `mission` section: waypoints, reached (true pose, in order), distance and the
+        time from the first motion to the last waypoint reached (or to now)."""
+        end_s = self.reached[-1] if self.reached else self.plant.elapsed_s()
+        start_s = self._moving_since_s
+        return {
+            "waypoints": int(self._waypoints_m.shape[0]),
+            "reached": len(self.reached),
+            "distance_m": round(self.body.distance_m, 2),
+            "duration_s": round(end_s - start_s, 2) if start_s is not None else None,
+        }
 
     def report(self) -> dict[str, Any]:
         """Ground truth: collisions and the crowd's figures."""
@@ -159,6 +200,29 @@ class WorldPlant:
         }
 
 
+def body_radius_m(plant: Plant) -> float:
+    """The robot's body radius (m)."""
+    return float(plant.config.robot.body_radius_m)
+
+
+def _clear_start(
+    crowd: Crowd, start_m: tuple[float, float], radius_m: float, clearance_m: float, seed: int
+) -> None:
+    """Move agents that would start within `clearance_m` of the robot's body elsewhere in
+    the crowd's field, clear of the others: no run starts with a collision or a stop."""
+    rng = np.random.default_rng(seed + 13)
+    positions, radii = crowd.positions_m, crowd.radii_m
+    bounds = crowd.bounds
+    for index in range(crowd.count):
+        for _ in range(1000):
+            gap = np.hypot(*(positions[index] - start_m)) - radii[index] - radius_m
+            others = np.delete(np.arange(crowd.count), index)
+            apart = np.hypot(*(positions[others] - positions[index]).T) - radii[others]
+            if gap >= clearance_m and np.all(apart >= radii[index]):
+                break
+            positions[index] = bounds.sample_m(rng, 1)[0]
+
+
 def add_world_plant(
     plant: Plant,
     body: BodyPlant,
@@ -169,16 +233,29 @@ def add_world_plant(
     settings = plant.config.sim.crowd
     crowd = None
     if bounds is not None:
+        count = min(int(bounds.area_m2 // settings.density_m2), settings.max_agents_count)
+        if count < bounds.area_m2 // settings.density_m2:
+            log.warning(
+                "crowd: %d agents (sim.crowd.max_agents_count), not the %d of %.0f m² at %g m² "
+                "per agent",
+                count,
+                bounds.area_m2 // settings.density_m2,
+                bounds.area_m2,
+                settings.density_m2,
+            )
         crowd = Crowd(
             bounds,
             np.random.default_rng(plant.seed + 11),
-            density_m2=settings.density_m2,
+            count=count,
             agent_radius_m=settings.agent_radius_m,
             agent_min_speed_mps=settings.agent_min_speed_mps,
             agent_max_speed_mps=settings.agent_max_speed_mps,
             neighbour_distance_m=settings.neighbour_distance_m,
             posts=None,
         )
+        # Clear of the fail-safe's semicircle too: AUTO cannot start while it is tripped.
+        clearance_m = plant.config.safety.failsafe_area.semicircle_radius_m + 1.0
+        _clear_start(crowd, (body.x_m, body.y_m), body_radius_m(plant), clearance_m, plant.seed)
     world = WorldPlant(plant, body, terrain, crowd, robot_visible=settings.robot_visible)
     plant.add_emulator(world)
     plant.world["world"] = world

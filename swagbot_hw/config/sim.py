@@ -45,6 +45,14 @@ class CrowdSettings(Section):
         paper="§4.2",
     )
 
+    enabled: bool = setting(True, "Scenarios that can have a crowd (mission) put one in.")
+    max_agents_count: int = setting(
+        100,
+        "At most this many agents whatever the area and density (the bench casts every "
+        "agent's rays in real time on one core).",
+        ge=0,
+        le=5000,
+    )
     robot_visible: bool = setting(
         True,
         "Agents see the robot and avoid it (taking the whole avoidance: the robot runs no "

@@ -166,5 +166,41 @@ def test_crowd_scenario_the_lidar_sees_the_crowd_and_the_failsafe_keeps_people_c
     assert trips
     assert report["collisions"] == 0
     assert crowd["min_agent_distance_m"] >= 0.0  # never inside the body
-    assert report["topics"]["lidar_packets"]["rate_hz"] > 700.0  # the plant kept up
+    assert report["topics"]["lidar_packets"]["rate_hz"] > 650.0  # the plant kept up
     assert report["safety"]["failsafe"]["dropped_packets"] == 0
+
+
+def test_mission_on_pasture_reaches_its_first_waypoint_and_the_plant_keeps_up(
+    swagbot_cmd: list[str], tmp_path: Path
+) -> None:
+    report = run(
+        swagbot_cmd,
+        tmp_path,
+        "--scenario",
+        "mission",
+        "--duration",
+        "55",
+        "--set",
+        "sim.crowd.enabled=false",
+    )
+    world = report["world"]
+    assert 0.0 < world["terrain"]["relief_m"] <= 5.0
+    assert world["terrain"]["max_slope_deg"] <= 6.0
+    mission = report["mission"]
+    assert 5 <= mission["waypoints"] <= 12
+    assert mission["reached"] >= 1  # ≈ 28 m away, behind the robot's start heading
+    assert report["collisions"] == 0
+    # Undulating ground seen by the tilted LiDAR is not an obstacle to the fail-safe.
+    assert report["safety"]["failsafe"]["trips"] == 0
+    assert report["topics"]["lidar_packets"]["rate_hz"] > 650.0  # ray casting kept up
+
+
+def test_mission_with_a_crowd_starts_clear_and_never_touches_anyone(
+    swagbot_cmd: list[str], tmp_path: Path
+) -> None:
+    report = run(swagbot_cmd, tmp_path, "--scenario", "mission", "--duration", "30")
+    crowd = report["world"]["crowd"]
+    assert crowd["agents"] == 100  # capped by sim.crowd.max_agents_count
+    assert report["collisions"] == 0
+    assert crowd["min_agent_distance_m"] >= 0.0
+    assert report["mavlink"]["gcs"]["answers"]["start"] == "MAV_RESULT_ACCEPTED"

@@ -134,6 +134,22 @@ def test_converges_when_facing_away_from_the_path(mode: SteeringMode) -> None:
 
 
 @pytest.mark.parametrize("mode", MODES)
+def test_a_corner_sharper_than_the_lookahead_turns_back_and_goes_on(mode: SteeringMode) -> None:
+    # Straight legs between waypoints with a 160° reversal: the target ends up behind the
+    # robot, where pure pursuit's κ = 2y/L² vanishes. It must turn back, not drive away.
+    corner = np.array([[0.0, 0.0], [20.0, 0.0], [20.0 - 20.0 * math.cos(0.35), 20.0 * 0.34]])
+    points = np.vstack(
+        [np.linspace(corner[i], corner[i + 1], 100, endpoint=False) for i in range(2)]
+        + [corner[-1:]]
+    )
+    result, _ = run(mode, points, duration_s=150.0)
+    assert result.goal_reached
+    near_end = np.hypot(result.x_m - points[-1, 0], result.y_m - points[-1, 1])
+    assert near_end.min() < 0.5
+    assert np.max(np.hypot(result.x_m - 20.0, result.y_m)) < 30.0  # never ran off
+
+
+@pytest.mark.parametrize("mode", MODES)
 def test_figure_eight_follows_through_the_crossing(mode: SteeringMode) -> None:
     points = reference_paths.figure_eight(8.0)
     length = PathGeometry(points).length_m
