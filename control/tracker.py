@@ -112,17 +112,23 @@ class PathGeometry:
         """The closest point of the path to (x, y), searched within `window_m` of `s_hint_m`
         (behind it by at most a quarter of the window) when a hint is given."""
         first, last = 0, self.segment_lengths_m.shape[0]
+        lo, hi = -math.inf, math.inf
         if s_hint_m is not None and math.isfinite(window_m):
             lo = s_hint_m - 0.25 * window_m
             hi = s_hint_m + window_m
             first = max(0, int(np.searchsorted(self.s_m, lo, side="right")) - 1)
-            last = min(last, int(np.searchsorted(self.s_m, hi, side="left")) + 1)
+            last = min(last, int(np.searchsorted(self.s_m, hi, side="left")))
             last = max(last, first + 1)
         starts = self.points_m[first:last]
         unit = self._unit[first:last]
         lengths = self.segment_lengths_m[first:last]
         rel = np.array([x_m, y_m]) - starts
-        along = np.clip(np.einsum("ij,ij->i", rel, unit), 0.0, lengths)
+        # Only the part of each segment inside the window counts: a long straight leg must
+        # not let the projection leap along it to a far part of the path.
+        seg_s = self.s_m[first:last]
+        along_lo = np.clip(lo - seg_s, 0.0, lengths)
+        along_hi = np.clip(hi - seg_s, along_lo, lengths)
+        along = np.clip(np.einsum("ij,ij->i", rel, unit), along_lo, along_hi)
         closest = starts + unit * along[:, None]
         dist2 = np.sum((np.array([x_m, y_m]) - closest) ** 2, axis=1)
         best = int(np.argmin(dist2))

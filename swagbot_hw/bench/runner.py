@@ -254,10 +254,12 @@ def run_bench(config: SwagbotConfig, options: BenchOptions) -> int:
             options.duration_s,
             options.seed,
         )
-        while plant.elapsed_s() < options.duration_s and not interrupted:
-            plant.run_due()
-            if not process.is_alive() or parent_end.poll(0.05):
-                break  # the controller finished early: it crashed or a task died
+        with BenchProgress(plant, options.duration_s) as progress:
+            while plant.elapsed_s() < options.duration_s and not interrupted:
+                plant.run_due()
+                progress.update()
+                if not process.is_alive() or parent_end.poll(0.05):
+                    break  # the controller finished early: it crashed or a task died
         duration_s = plant.elapsed_s()
         with contextlib.suppress(OSError):  # the controller may have gone already
             parent_end.send("stop")
@@ -287,6 +289,61 @@ def run_bench(config: SwagbotConfig, options: BenchOptions) -> int:
         options.report_path.write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
     print(summary(report, code, options.report_path))
     return code
+
+
+class BenchProgress:
+    """A live line while the bench runs (on a terminal only; logs and tests see nothing):
+    bench time, and what the plant's truth knows — distance driven, waypoints reached,
+    collisions."""
+
+    def __init__(self, plant: Plant, duration_s: float) -> None:
+        self.plant = plant
+        self.duration_s = duration_s
+        self._progress: Any = None
+        self._task: Any = None
+        self._next_s = 0.0
+
+    def __enter__(self) -> BenchProgress:
+        if sys.stderr.isatty():
+            from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+            self._progress = Progress(
+                TextColumn("bench"),
+                BarColumn(),
+                TextColumn("{task.completed:.0f}/{task.total:.0f} s"),
+                TimeElapsedColumn(),
+                TextColumn("{task.description}"),
+                transient=True,
+            )
+            self._progress.start()
+            self._task = self._progress.add_task("", total=self.duration_s)
+        return self
+
+    def update(self) -> None:
+        """Refresh (at most 4 times a second)."""
+        if self._progress is None or self.plant.clock() < self._next_s:
+            return
+        self._next_s = self.plant.clock() + 0.25
+        parts = []
+        body = self.plant.world.get("body")
+        if body is not None:
+            parts.append(f"{body.distance_m:.1f} m driven")
+        world = self.plant.world.get("world")
+        if world is not None:
+            if world.has_mission:
+                parts.append(
+                    f"waypoints {len(world.reached)}/{world.mission_report()['waypoints']}"
+                )
+            parts.append(f"collisions {world.collisions}")
+        self._progress.update(
+            self._task,
+            completed=min(self.plant.elapsed_s(), self.duration_s),
+            description=", ".join(parts),
+        )
+
+    def __exit__(self, *_exc: object) -> None:
+        if self._progress is not None:
+            self._progress.stop()
 
 
 def _with_overrides(config: SwagbotConfig, overrides: dict[str, Any]) -> SwagbotConfig:

@@ -282,6 +282,7 @@ def _world_section(plant: Plant) -> dict[str, Any]:
     section: dict[str, Any] = {"collisions": world.collisions}
     if world.has_mission:
         section["mission"] = world.mission_report()
+        section["metrics"] = world.metrics_report()
     return section
 
 

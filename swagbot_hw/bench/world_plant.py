@@ -7,8 +7,10 @@
 - the **crowd** (`sim/crowd.py`, `[sim.crowd]`) steps at `step_hz` in its own thread with the
   robot as a passive body (visible or not, `sim.crowd.robot_visible`);
 - **ground truth** for the report: `collisions` (onsets of an agent overlapping the robot's
-  body disc) and `crowd.min_agent_distance_m` (closest agent centre beyond the body radius,
-  the paper's "distance to closest agent").
+  body disc), `crowd.min_agent_distance_m` (closest agent centre beyond the body radius,
+  the paper's "distance to closest agent"), the mission's true progress and energy (the
+  paper's power model on the terrain's slope along the motion, `sim/energy.py`) and the
+  paper's window metrics (`sim/metrics.py`, `docs/metrics.md`).
 
 The controller sees none of it but through the LiDAR packets (and, later, the camera).
 """
@@ -26,6 +28,8 @@ import numpy.typing as npt
 from swagbot_hw.bench.body_plant import BodyPlant
 from swagbot_hw.bench.plant import Plant
 from swagbot_hw.sim.crowd import Crowd, FieldBounds, RobotBody
+from swagbot_hw.sim.energy import power_model_from_settings
+from swagbot_hw.sim.metrics import MetricSettings, TrialRecorder
 from swagbot_hw.sim.raycast import Pose, WorldCaster
 from swagbot_hw.sim.terrain import Heightmap, TerrainMap
 
@@ -70,6 +74,11 @@ class WorldPlant:
         self._thread: threading.Thread | None = None
         self._waypoints_m: npt.NDArray[np.float64] = np.zeros((0, 2))
         self._acceptance_m = 0.0
+        config = plant.config
+        self.power = power_model_from_settings(config.planning.energy, config.robot.mass_kg)
+        self.energy_j = 0.0
+        self.errors: list[str] = []
+        self.trial: TrialRecorder | None = None
         self.reached: list[float] = []  # bench time each waypoint was reached, in order
         self._moving_since_s: float | None = None
 
@@ -78,6 +87,13 @@ class WorldPlant:
         (within `acceptance_m`, in order)."""
         self._waypoints_m = np.asarray(waypoints_m, dtype=np.float64).reshape(-1, 2)
         self._acceptance_m = acceptance_m
+        metrics = self.plant.config.metrics
+        start = np.array([[self.body.x_m, self.body.y_m]])
+        self.trial = TrialRecorder(
+            self.robot_radius_m,
+            np.vstack((start, self._waypoints_m)),
+            MetricSettings(window_s=metrics.window_s, vicinity_radius_m=metrics.agents_radius_m),
+        )
 
     # --- what the sensors read ---------------------------------------------------------------
 
@@ -118,17 +134,24 @@ class WorldPlant:
     def _run(self) -> None:
         period_s = 1.0 / self.step_hz
         while not self._stop.wait(period_s):
-            self.step(period_s)
+            try:
+                self.step(period_s)
+            except Exception as error:  # keep the world going; the report says what broke
+                log.exception("world step failed")
+                self.errors.append(f"{type(error).__name__}: {error}")
 
     def step(self, dt_s: float) -> None:
         """One world step: mission truth, then the crowd against the robot's true position
         and the ground-truth checks."""
         x, y, yaw, (vx, vy, _) = self.body.state()
-        self._mission_step(x, y, math.hypot(vx, vy))
+        c, s = math.cos(yaw), math.sin(yaw)
+        ve, vn = c * vx - s * vy, s * vx + c * vy
+        gradient_x, gradient_y = self.terrain.heightmap.gradient_at(x, y)
+        power_w = self.power.power_on_gradient_w(ve, vn, float(gradient_x), float(gradient_y))
+        self._mission_step(x, y, (ve, vn), power_w, dt_s)
         if self.crowd is None:
             return
-        c, s = math.cos(yaw), math.sin(yaw)
-        robot = RobotBody((x, y), (c * vx - s * vy, s * vx + c * vy), self.robot_radius_m)
+        robot = RobotBody((x, y), (ve, vn), self.robot_radius_m)
         report = self.crowd.step(dt_s, robot=robot, robot_visible=self.robot_visible)
         rows = self._agent_rows()
         with self._lock:
@@ -145,17 +168,39 @@ class WorldPlant:
         self.collisions += int(np.count_nonzero(touching & ~self._touching))
         self._touching = touching
 
-    def _mission_step(self, x_m: float, y_m: float, speed_mps: float) -> None:
-        if not math.isfinite(self.plant.t0_s):
+    def _mission_step(
+        self,
+        x_m: float,
+        y_m: float,
+        velocity_mps: tuple[float, float],
+        power_w: float,
+        dt_s: float,
+    ) -> None:
+        if not math.isfinite(self.plant.t0_s) or self.plant.elapsed_s() < 0.0:
             return
         now_s = self.plant.elapsed_s()
-        if self._moving_since_s is None and speed_mps > 0.05:
+        if self._moving_since_s is None and math.hypot(*velocity_mps) > 0.05:
             self._moving_since_s = now_s
         index = len(self.reached)
-        if index < self._waypoints_m.shape[0]:
-            target = self._waypoints_m[index]
-            if math.hypot(target[0] - x_m, target[1] - y_m) <= self._acceptance_m:
-                self.reached.append(now_s)
+        done = index >= self._waypoints_m.shape[0]
+        if self._moving_since_s is not None and not done:
+            self.energy_j += power_w * dt_s  # from the first motion to the last waypoint
+        if done:
+            return
+        target = self._waypoints_m[index]
+        if self.trial is not None and self._moving_since_s is not None:
+            agents = self._agents
+            self.trial.add(
+                now_s,
+                (x_m, y_m),
+                velocity_mps,
+                power_w,
+                (float(target[0]), float(target[1])),
+                agents[:, :2] if agents.shape[0] else None,
+                agents[:, 2] if agents.shape[0] else 0.0,
+            )
+        if math.hypot(target[0] - x_m, target[1] - y_m) <= self._acceptance_m:
+            self.reached.append(now_s)
 
     @property
     def has_mission(self) -> bool:
@@ -171,8 +216,16 @@ class WorldPlant:
             "waypoints": int(self._waypoints_m.shape[0]),
             "reached": len(self.reached),
             "distance_m": round(self.body.distance_m, 2),
+            "energy_j": round(self.energy_j, 1),
             "duration_s": round(end_s - start_s, 2) if start_s is not None else None,
         }
+
+    def metrics_report(self) -> dict[str, Any]:
+        """The paper's four metrics over the mission so far (`sim/metrics.py`)."""
+        if self.trial is None:
+            return {}
+        self.trial.finish()
+        return self.trial.report_section()
 
     def report(self) -> dict[str, Any]:
         """Ground truth: collisions and the crowd's figures."""
@@ -197,6 +250,7 @@ class WorldPlant:
             },
             "crowd": crowd,
             "rays_cast": self.caster.rays,
+            **({"errors": self.errors[-5:]} if self.errors else {}),
         }
 
 
