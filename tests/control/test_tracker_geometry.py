@@ -261,3 +261,13 @@ def test_module_dynamics_are_first_order_and_rate_limited() -> None:
     angles, speeds = dynamics.step(np.zeros(4), np.zeros(4), np.full(4, 1.5), np.ones(4), 0.02)
     assert angles == pytest.approx(np.full(4, 3.0 * 0.02))  # rate limit binds on a big step
     assert speeds == pytest.approx(np.full(4, 1.0 - math.exp(-0.02 / 0.15)))
+
+
+def test_a_windowed_projection_never_leaps_along_a_long_leg() -> None:
+    # Straight legs that double back: the robot 3 m off the first leg is nearer the second
+    # leg's end, but with a hint on the first leg the projection must stay on it.
+    geometry = PathGeometry([[0.0, 0.0], [-27.9, -2.7], [-6.4, 4.9]])
+    inside = geometry.project(-5.8, 2.6, s_hint_m=5.0, window_m=6.0)
+    assert inside.segment == 0
+    assert 3.5 <= inside.s_m <= 11.0
+    assert geometry.project(-5.8, 2.6).segment == 1  # without a hint: the global nearest
