@@ -42,6 +42,7 @@ from swagbot_hw.sim.terrain import (
     Heightmap,
     Solids,
     TerrainMap,
+    clamped_cells,
     standing_cylinders,
 )
 
@@ -203,24 +204,7 @@ class TerrainTable:
 
     def sample(self, x: FloatArray, y: FloatArray) -> tuple[FloatArray, FloatArray]:
         """(height (m), local slope bound (tan)) at world (x, y), 1-d float64 arrays."""
-        ny, nx = self.shape
-        scale = 1.0 / self.resolution_m
-        fx = x - self.origin_m[0]
-        fx *= scale
-        fy = y - self.origin_m[1]
-        fy *= scale
-        np.maximum(fx, 0.0, out=fx)
-        np.minimum(fx, nx - 1, out=fx)
-        np.maximum(fy, 0.0, out=fy)
-        np.minimum(fy, ny - 1, out=fy)
-        i = fx.astype(np.intp)
-        np.minimum(i, nx - 2, out=i)
-        j = fy.astype(np.intp)
-        np.minimum(j, ny - 2, out=j)
-        fx -= i
-        fy -= j
-        j *= nx - 1
-        j += i
+        j, fx, fy = clamped_cells(x, y, self.shape, self.origin_m, self.resolution_m)
         c = self.cells[j].T
         h = c[3] * fy
         h += c[1]

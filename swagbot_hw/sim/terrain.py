@@ -66,6 +66,38 @@ def _flat_pair(x: ArrayLike, y: ArrayLike) -> tuple[FloatArray, FloatArray]:
 # --- heightmap -------------------------------------------------------------------------------
 
 
+def clamped_cells(
+    x: FloatArray,
+    y: FloatArray,
+    shape: tuple[int, int],
+    origin_m: tuple[float, float],
+    resolution_m: float,
+) -> tuple[npt.NDArray[np.intp], FloatArray, FloatArray]:
+    """Flat cell index (row-major over (ny-1, nx-1)) and the fractions (u, v) in it of world
+    points (x, y) (float64 arrays of one shape), clamped onto the grid: the hot path of height
+    lookups and ray marching."""
+    ny, nx = shape
+    scale = 1.0 / resolution_m
+    fx = x - origin_m[0]
+    fx *= scale
+    fy = y - origin_m[1]
+    fy *= scale
+    # ufuncs rather than np.clip: this runs a few dozen times per ray cast call.
+    np.maximum(fx, 0.0, out=fx)
+    np.minimum(fx, nx - 1, out=fx)
+    np.maximum(fy, 0.0, out=fy)
+    np.minimum(fy, ny - 1, out=fy)
+    i = fx.astype(np.intp)
+    np.minimum(i, nx - 2, out=i)
+    j = fy.astype(np.intp)
+    np.minimum(j, ny - 2, out=j)
+    fx -= i
+    fy -= j
+    j *= nx - 1
+    j += i
+    return j, fx, fy
+
+
 @dataclass(frozen=True, eq=False)
 class Heightmap:
     """Heights on a regular grid, bilinear between samples, clamped (flat) outside.
@@ -229,25 +261,7 @@ class Heightmap:
 
     def heights_at(self, x: FloatArray, y: FloatArray) -> FloatArray:
         """`height_at` for float64 arrays of one shape, without conversions (the hot path)."""
-        ny, nx = self.shape
-        scale = 1.0 / self.resolution_m
-        fx = x - self.origin_m[0]
-        fx *= scale
-        fy = y - self.origin_m[1]
-        fy *= scale
-        # ufuncs rather than np.clip: this runs a few dozen times per ray cast call.
-        np.maximum(fx, 0.0, out=fx)
-        np.minimum(fx, nx - 1, out=fx)
-        np.maximum(fy, 0.0, out=fy)
-        np.minimum(fy, ny - 1, out=fy)
-        i = fx.astype(np.intp)
-        np.minimum(i, nx - 2, out=i)
-        j = fy.astype(np.intp)
-        np.minimum(j, ny - 2, out=j)
-        fx -= i
-        fy -= j
-        j *= nx - 1
-        j += i
+        j, fx, fy = clamped_cells(x, y, self.shape, self.origin_m, self.resolution_m)
         c = self._coefficients[j]
         # a + u·(b + v·d) + v·c
         h = c[..., 3] * fy
