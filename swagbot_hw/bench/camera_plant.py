@@ -3,8 +3,9 @@
 The camera's real wire, USB3 Vision, cannot be emulated here: a GenTL producer is a vendor's
 shared library, and the only one at hand, the genicam wheel's `viky.cti` simulator, shows
 its own bouncing ball, not our world. So on the bench the plant's camera **renders** (until
-the world simulation exists, `DEFAULT_SCENE`: horizon, crop rows, coloured boxes, one of them
-swaying) through the configured calibration, encodes each frame as the configured camera
+a scenario has a world, `DEFAULT_SCENE`: horizon, crop rows, coloured boxes, one of them
+swaying; with a world, `sim/camera_render.py`'s view of the terrain and the crowd from the
+robot's true pose) through the configured calibration, encodes each frame as the configured camera
 sends it (a Bayer mosaic for a Bayer format) and writes it into a spool folder, one
 `frame_NNNNNNNNN.pgm` (or `.ppm` for colour) per frame, renamed into place atomically, the
 newest `ring_count` kept. The controller reads that folder with the `folder` backend in
@@ -45,6 +46,9 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
+#: Seconds since the camera started → the RGB image (H, W, 3) uint8 it sees.
+FrameSource = Callable[[float], npt.NDArray[np.uint8]]
+
 #: Where spool folders go when the caller names none: memory-backed where the system has it.
 _SHM = Path("/dev/shm")
 #: The prefix of the spool's frame files (the controller's glob).
@@ -69,6 +73,7 @@ class PlantCamera:
         spool_root: Path | None = None,
         ring_count: int = 8,
         boxes: Sequence[SceneBox] = DEFAULT_SCENE,
+        frames: FrameSource | None = None,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         """Prepare the source; nothing is rendered or written before `start`.
@@ -80,7 +85,9 @@ class PlantCamera:
                 system's temporary folder.
             ring_count: frames kept in the spool; a reader more than this many frames behind
                 loses frames (counted as dropped on its side).
-            boxes: the scene.
+            boxes: the stand-in scene (used without `frames`).
+            frames: seconds since start → an RGB image of the camera's size: the world's view
+                (`WorldPlant.camera_frame`); None: the stand-in scene.
             clock: monotonic clock (s).
 
         Raises:
@@ -93,11 +100,11 @@ class PlantCamera:
         self._spool_root = spool_root
         self._ring_count = ring_count
         self._boxes = tuple(boxes)
+        self._frames = frames
         self._clock = clock
         self._loop = RateLoop("plant_camera", settings.frame_rate_hz, clock=clock)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._renderer: SceneRenderer | None = None
         self.spool: Path | None = None
         self._written = 0
         self._write_errors = 0
@@ -113,7 +120,9 @@ class PlantCamera:
         """
         if self._thread is not None:
             return
-        self._renderer = SceneRenderer(CameraCalibration.from_settings(self.settings), self._boxes)
+        if self._frames is None:
+            renderer = SceneRenderer(CameraCalibration.from_settings(self.settings), self._boxes)
+            self._frames = renderer.render
         root = self._spool_root
         if root is None and _SHM.is_dir() and os.access(_SHM, os.W_OK):
             root = _SHM
@@ -155,11 +164,11 @@ class PlantCamera:
         Raises:
             RuntimeError: before `start`.
         """
-        if self._renderer is None or self.spool is None:
+        if self._frames is None or self.spool is None:
             raise RuntimeError("plant camera: write_frame before start")
         sequence = self._sequence
         self._sequence += 1
-        rgb = self._renderer.render(self._clock() - self._t0_s)
+        rgb = self._frames(self._clock() - self._t0_s)
         pixel_format = self.settings.pixel_format
         if not (pixel_format.startswith("Bayer") or pixel_format == "Mono8"):
             # A file keeps colour but not the channel order a camera sent: OpenCV writes BGR
@@ -203,11 +212,14 @@ class PlantCamera:
         return section
 
 
-def add_camera_source(plant: Plant, settings: CameraSettings) -> PlantCamera:
+def add_camera_source(
+    plant: Plant, settings: CameraSettings, frames: FrameSource | None = None
+) -> PlantCamera:
     """Add the camera to the plant (call from a scenario's setup); returns it.
 
     On `start` it points the controller's camera at its spool through `plant.override`.
+    `frames` renders what the camera sees (the world's view); None: the stand-in scene.
     """
-    camera = PlantCamera(settings, plant.override, clock=plant.clock)
+    camera = PlantCamera(settings, plant.override, frames=frames, clock=plant.clock)
     plant.add_emulator(camera)
     return camera

@@ -67,9 +67,11 @@ def _static(
     from swagbot_hw.bench.obstacles import PopupScene
 
     body = add_body_plant(plant) if moving else None
+    world_plant = None
     if world is not None:
         assert body is not None
-        caster = world(plant, body).caster
+        world_plant = world(plant, body)
+        caster = world_plant.caster
         emulator = add_lidar_emulator(
             plant, plant.config.lidar, caster=caster, record_path=plant.record_path("lidar.pcap")
         )
@@ -83,7 +85,9 @@ def _static(
         )
         emulator.on_sent = scene.on_sent
     plant.world["lidar_emulator"] = emulator
-    add_camera_source(plant, plant.config.camera)
+    add_camera_source(
+        plant, plant.config.camera, world_plant.camera_frame if world_plant is not None else None
+    )
     from swagbot_hw.bench.can_plant import add_can_emulators
 
     add_can_emulators(plant, plant.config.can)

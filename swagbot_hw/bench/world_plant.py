@@ -27,6 +27,7 @@ import numpy.typing as npt
 
 from swagbot_hw.bench.body_plant import BodyPlant
 from swagbot_hw.bench.plant import Plant
+from swagbot_hw.sim.camera_render import CameraRenderer
 from swagbot_hw.sim.crowd import Crowd, FieldBounds, RobotBody
 from swagbot_hw.sim.energy import power_model_from_settings
 from swagbot_hw.sim.metrics import MetricSettings, TrialRecorder
@@ -78,6 +79,8 @@ class WorldPlant:
         self.power = power_model_from_settings(config.planning.energy, config.robot.mass_kg)
         self.energy_j = 0.0
         self.errors: list[str] = []
+        self._camera: CameraRenderer | None = None
+        self.frames_rendered = 0
         self.trial: TrialRecorder | None = None
         self.reached: list[float] = []  # bench time each waypoint was reached, in order
         self._moving_since_s: float | None = None
@@ -106,6 +109,17 @@ class WorldPlant:
         """The crowd as cylinder rows (x, y, radius, height)."""
         with self._lock:
             return self._agents
+
+    def camera_frame(self, _t_s: float) -> npt.NDArray[np.uint8]:
+        """What the camera sees now: the terrain and the crowd from the robot's true pose
+        (`sim/camera_render.py`); every agent drawn as a person."""
+        if self._camera is None:
+            self._camera = CameraRenderer(self.plant.config.camera)
+        frame = self._camera.render(
+            self.pose_at(0.0), self.agents_at(0.0), heightmap=self.terrain.heightmap
+        )
+        self.frames_rendered += 1
+        return frame.image_rgb
 
     def _agent_rows(self) -> npt.NDArray[np.float64]:
         if self.crowd is None or self.crowd.count == 0:
@@ -250,6 +264,7 @@ class WorldPlant:
             },
             "crowd": crowd,
             "rays_cast": self.caster.rays,
+            "camera_frames_rendered": self.frames_rendered,
             **({"errors": self.errors[-5:]} if self.errors else {}),
         }
 

@@ -56,7 +56,9 @@ def test_pure_pursuit_drives_the_straight_through_a_tracker_failure_and_a_module
     assert "over_temperature" in module[0]["reason"]
     texts = report["mavlink"]["gcs"]["statustexts"]
     assert "Mode AUTO" in texts and texts[-1] == "Mode HOLD"  # the mission ended in HOLD
-    assert report["localisation"]["gnss_gated"] == 0
+    # The χ² gate (13.8, 2 dof) rejects ~0.1 % of honest fixes: a few in 300, not dozens.
+    assert report["localisation"]["gnss_gated"] <= 3
+    assert report["localisation"]["gnss_used"] > 250
     assert report["body"]["distance_m"] > 19.0
 
 
@@ -168,6 +170,9 @@ def test_crowd_scenario_the_lidar_sees_the_crowd_and_the_failsafe_keeps_people_c
     assert crowd["min_agent_distance_m"] >= 0.0  # never inside the body
     assert report["topics"]["lidar_packets"]["rate_hz"] > 650.0  # the plant kept up
     assert report["safety"]["failsafe"]["dropped_packets"] == 0
+    # The camera shows the same world (rendered from the true pose) at its 10 Hz.
+    assert report["world"]["camera_frames_rendered"] > 200
+    assert report["topics"]["camera_frames"]["rate_hz"] > 9.0
 
 
 def test_mission_on_pasture_reaches_its_first_waypoint_and_the_plant_keeps_up(
