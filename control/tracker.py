@@ -172,10 +172,3 @@ class PathGeometry:
         mid1 = self.s_m[seg1] + 0.5 * self.segment_lengths_m[seg1]
         turn = math.remainder(self.headings_rad[seg1] - self.headings_rad[seg0], math.tau)
         return float(turn / (mid1 - mid0))
-
-    def max_curvature_between(self, s0_m: float, s1_m: float, step_m: float = 0.25) -> float:
-        """Largest |curvature| (1/m) sampled between two arc lengths."""
-        if s1_m < s0_m:
-            s0_m, s1_m = s1_m, s0_m
-        samples = np.arange(s0_m, s1_m + step_m, step_m)
-        return max((abs(self.curvature_at(float(s))) for s in samples), default=0.0)

@@ -34,8 +34,11 @@ import numpy as np
 
 from control.swerve import SwerveDrive
 from control.tracker import PathGeometry, Tracker, TrackerOutput, TrackerStatus, zero_output
+from drivers.anpp_codec import AnppSample
+from drivers.gnss_nmea import Fix, GnssEpoch
 from drivers.mavlink_vehicle import GlobalPosition, Mode, NavigationStatus, SimpleVehicle
 from swagbot_hw.config import SwagbotConfig
+from swagbot_hw.errors import SwagbotError
 from swagbot_hw.messages import Mission, Path, Pose, Twist, WheelCommand, WheelStatus
 from swagbot_hw.runtime.health import HealthRegistry
 from swagbot_hw.runtime.stats import RollingStats
@@ -69,8 +72,6 @@ def _decimated(samples: list[Any]) -> list[Any]:
     Each EKF update costs ~0.2 ms of Python; at 100 Hz odometry and 50 Hz IMU that would be
     most of the control tick's budget, for information the tick cannot use any faster.
     """
-    from drivers.anpp_codec import AnppSample
-
     kept: list[Any] = []
     newest_imu: dict[type, Any] = {}
     twists: list[Twist] = []
@@ -138,7 +139,7 @@ class Autopilot:
         self._path: Path | None = None
         self._geometry: PathGeometry | None = None
         self._waypoints_s: list[tuple[int, float, float, tuple[float, float]]] = []
-        self._mission_id: int | None = None
+        self._mission: Mission | None = None
         self._active = False
         self._s_hint: float | None = None
         self._last_output: TrackerOutput | None = None
@@ -180,9 +181,6 @@ class Autopilot:
     def localise(self, now_s: float) -> Pose | None:
         """Feed what arrived since the last tick; publish and return the pose (None until the
         localiser has initialised)."""
-        from drivers.anpp_codec import AnppSample
-        from drivers.gnss_nmea import Fix, GnssEpoch
-
         samples = [sample for subscription in self._inputs for sample in subscription.drain()]
         for sample in sorted(_decimated(samples), key=lambda sample: float(sample.stamp_s)):
             if isinstance(sample, GnssEpoch):
@@ -190,7 +188,9 @@ class Autopilot:
                 if isinstance(sample, Fix):
                     self._fix_quality = sample.quality.value
                     if sample.alt_m is not None and sample.ellipsoid_height_m is not None:
-                        self._geoid_m = sample.ellipsoid_height_m - sample.alt_m
+                        geoid_m = sample.ellipsoid_height_m - sample.alt_m
+                        if math.isfinite(geoid_m):
+                            self._geoid_m = geoid_m
             elif isinstance(sample, AnppSample):
                 self.localiser.update_imu(sample)
             elif isinstance(sample, Twist):
@@ -216,6 +216,12 @@ class Autopilot:
         if output.status is TrackerStatus.FALLBACK and output.note:
             self.fallback_notes[output.note[:80]] += 1
         twist = output.twist
+        if not all(map(math.isfinite, (twist.vx_mps, twist.vy_mps, twist.yaw_rate_radps))):
+            # A tracker bug, not a motion: zero, and the watchdog's tracker rule stops.
+            output = zero_output(now_s, TrackerStatus.FAILED, f"non-finite twist {twist}")
+            self._last_output = output
+            self.statuses["non_finite"] += 1
+            twist = output.twist
         return self._command(twist, now_s, f"auto:{self.tracker_name}")
 
     def _track(self, pose: Pose | None, current: int, now_s: float) -> TrackerOutput:
@@ -224,8 +230,12 @@ class Autopilot:
         mission = self.mission.latest()
         if mission is None or not mission.waypoints:
             return zero_output(now_s, TrackerStatus.NO_PATH, "no mission")
-        if not self._active or self._mission_id != id(mission):
-            self._start(mission, pose, current, now_s)
+        if not self._active or self._mission is not mission:
+            try:
+                self._start(mission, pose, current, now_s)
+            except (ValueError, SwagbotError) as error:  # no origin yet, a degenerate path
+                self._active = False
+                return zero_output(now_s, TrackerStatus.FAILED, f"no path: {error}")
         assert self._path is not None and self._geometry is not None
         if now_s < self._failure_until_s and self.tracker_name != "rhec":
             return zero_output(now_s, TrackerStatus.FAILED, "injected tracker failure")
@@ -268,7 +278,7 @@ class Autopilot:
             now_s, geometry.points_m, self.config.control.cruise_speed_mps, source="mission"
         )
         self._path, self._geometry = path, geometry
-        self._mission_id = id(mission)
+        self._mission = mission
         self._active = True
         self._s_hint = 0.0  # the path starts at the robot (or at its first waypoint)
         self.paths_built += 1

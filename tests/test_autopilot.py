@@ -5,16 +5,18 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
+import pymap3d
 
+from control.localisation import Localisation
 from control.swerve import SwerveDrive
+from control.tracker import TrackerOutput, TrackerStatus
 from drivers.anpp_codec import AngularVelocity
 from drivers.gnss_nmea import NoFix
-from drivers.mavlink_vehicle import SimpleVehicle
+from drivers.mavlink_vehicle import ArmRequest, Mode, ModeRequest, SimpleVehicle
 from drivers.nmea_codec import FixQuality
 from swagbot_hw.autopilot import Autopilot, _decimated
 from swagbot_hw.config import SwagbotConfig
-from swagbot_hw.messages import Twist
+from swagbot_hw.messages import Mission, Path, Pose, Twist, Waypoint
 from swagbot_hw.runtime.health import HealthRegistry
 from swagbot_hw.runtime.topics import TopicBus
 
@@ -95,7 +97,52 @@ def test_both_trackers_are_built_even_without_wheels() -> None:
         assert "pure_pursuit" in str(error)
     else:
         raise AssertionError("an unknown tracker must be refused")
-    assert (
-        np.isfinite(autopilot.solve_times.count)
-        and autopilot.report()["tracking"]["tracker"] == "rhec"
+    assert autopilot.report()["tracking"]["tracker"] == "rhec"
+
+
+class _BrokenTracker:
+    """A tracker with a bug: it returns a non-finite twist (fault injection, not a mock)."""
+
+    name = "broken"
+
+    def reset(self) -> None:
+        pass
+
+    def update(self, pose: Pose, path: Path, speed_ref_mps: float) -> TrackerOutput:
+        return TrackerOutput(Twist(pose.stamp_s, math.nan, 0.0, 0.0), TrackerStatus.OK)
+
+
+def in_auto_with_a_pose() -> tuple[Autopilot, float]:
+    from tests.control.test_localisation import ORIGIN, T0_S, settings, simulate
+
+    autopilot, bus, vehicle = make_autopilot(SwerveDrive.from_settings(SwagbotConfig().can))
+    localiser = Localisation(settings())
+    simulate(localiser, 3.0)  # a real fused pose through the NMEA and ANPP codecs
+    autopilot.localiser = localiser
+    lat, lon, alt = pymap3d.enu2geodetic(20.0, 0.0, 0.0, *ORIGIN)
+    bus.get("mission", Mission).publish(
+        Mission(0.0, (Waypoint(float(lat), float(lon), float(alt), 1.0),))
     )
+    vehicle.request_arm(ArmRequest(True, "test"))
+    assert vehicle.request_mode(ModeRequest(Mode.AUTO, "test")).ok
+    return autopilot, T0_S + 3.01
+
+
+def test_a_non_finite_twist_becomes_a_counted_stop_not_a_crash() -> None:
+    autopilot, now = in_auto_with_a_pose()
+    autopilot.trackers["pure_pursuit"] = _BrokenTracker()
+    command = autopilot.step(now)
+    assert command is not None and command.max_wheel_speed_mps == 0.0
+    assert autopilot.statuses["non_finite"] == 1
+    assert autopilot.tracker_failed(now)  # the watchdog's tracker rule stops the robot
+    assert "non-finite twist" in autopilot.tracker_check(now)[1]
+
+
+def test_auto_drives_a_real_tracker_towards_the_waypoint() -> None:
+    autopilot, now = in_auto_with_a_pose()
+    command = None
+    for k in range(25):  # half a second of ticks: the tracker ramps up from rest
+        command = autopilot.step(now + 0.02 * k)
+    assert command is not None and command.max_wheel_speed_mps > 0.05
+    assert autopilot.paths_built == 1
+    assert autopilot.statuses["ok"] == 25

@@ -388,10 +388,6 @@ class CanEmulators:
         self._bus_off_pending_restart = False
         self._qdisc_until_s = -math.inf
         self._state_sender: ModuleStateSender | None = None
-        if settings.emulator_state_port:
-            from swagbot_hw.bench.body_plant import ModuleStateSender
-
-            self._state_sender = ModuleStateSender(settings.emulator_state_port)
         self.frames_sent = 0
         self.send_errors = 0
         self.commands_accepted = 0
@@ -409,6 +405,10 @@ class CanEmulators:
         if self._thread is not None:
             return
         self._bus = open_bus(self.interface)
+        if self.settings.emulator_state_port and self._state_sender is None:
+            from swagbot_hw.bench.body_plant import ModuleStateSender
+
+            self._state_sender = ModuleStateSender(self.settings.emulator_state_port)
         self._notifier = can.Notifier(self._bus, [self._on_message], timeout=0.05)
         for codec in self.protocol.device_heartbeats:
             data = codec.encode({"state": float(NMT_OPERATIONAL)})
@@ -439,6 +439,9 @@ class CanEmulators:
             self._bus = None
         if self._qdisc_until_s > -math.inf:
             self._restore_qdisc()
+        if self._state_sender is not None:
+            self._state_sender.close()
+            self._state_sender = None
 
     def report(self) -> dict[str, Any]:
         """Plant-side figures: frames, commands, battery use, module states."""

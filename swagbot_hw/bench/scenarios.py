@@ -121,18 +121,15 @@ def course_mission(plant: Plant, points_m: npt.NDArray[np.float64]) -> tuple[Mis
     """A course (points in the local frame of the GNSS emulator's origin, starting where the
     robot stands) as the mission the bench GCS uploads, and the polyline the robot is
     measured against (its waypoints in the local frame)."""
-    emulator = plant.config.gnss.emulator
-    origin = (emulator.origin_lat_deg, emulator.origin_lon_deg, emulator.origin_alt_m)
     step = max(1, round(WAYPOINT_SPACING_M / reference_paths.STEP_M))
     picked = points_m[::step]
     if not np.array_equal(picked[-1], points_m[-1]):
         picked = np.vstack((picked, points_m[-1]))
-    waypoints = []
-    for x, y in picked:
-        lat, lon, alt = pymap3d.enu2geodetic(float(x), float(y), 0.0, *origin, deg=True)
-        waypoints.append(Waypoint(float(lat), float(lon), float(alt), COURSE_ACCEPTANCE_M))
+    mission = waypoint_mission(plant, picked, COURSE_ACCEPTANCE_M)
     # The robot is measured against what it was asked to follow: the waypoints' polyline
     # after the 1e-7° rounding of MISSION_ITEM_INT.
+    emulator = plant.config.gnss.emulator
+    origin = (emulator.origin_lat_deg, emulator.origin_lon_deg, emulator.origin_alt_m)
     local = [
         pymap3d.geodetic2enu(
             round(w.latitude_deg * 1e7) / 1e7,
@@ -141,9 +138,9 @@ def course_mission(plant: Plant, points_m: npt.NDArray[np.float64]) -> tuple[Mis
             *origin,
             deg=True,
         )[:2]
-        for w in waypoints
+        for w in mission.waypoints
     ]
-    return Mission(0.0, tuple(waypoints)), np.asarray(local, dtype=np.float64)
+    return mission, np.asarray(local, dtype=np.float64)
 
 
 def _course(

@@ -74,9 +74,6 @@ def test_arc_curvature_is_one_over_the_radius(radius_m: float, angle_rad: float)
     expected = math.copysign(1.0 / radius_m, angle_rad)
     for s in np.linspace(1.0, geometry.length_m - 1.0, 7):
         assert geometry.curvature_at(float(s)) == pytest.approx(expected, rel=0.02)
-    assert geometry.max_curvature_between(0.0, geometry.length_m) == pytest.approx(
-        abs(expected), rel=0.02
-    )
 
 
 def test_straight_has_no_curvature_and_a_bend_is_found_ahead() -> None:
@@ -84,8 +81,8 @@ def test_straight_has_no_curvature_and_a_bend_is_found_ahead() -> None:
     bend = reference_paths.arc(4.0, math.pi / 2, reference_paths.end_pose(first))
     geometry = PathGeometry(reference_paths.chain(first, bend))
     assert geometry.curvature_at(5.0) == 0.0
-    assert geometry.max_curvature_between(2.0, 8.0) == 0.0
-    assert geometry.max_curvature_between(8.0, 12.0) == pytest.approx(0.25, rel=0.05)
+    assert geometry.curvature_at(2.0) == 0.0
+    assert geometry.curvature_at(12.0) == pytest.approx(0.25, rel=0.05)
 
 
 def test_point_and_heading_at_an_arc_length() -> None:
