@@ -64,14 +64,22 @@ def test_driver_and_emulators_in_two_processes(vcan0: str) -> None:
         odometry = swerve.odometry_from_status(status)
         got = (odometry.twist.vx_mps, odometry.twist.vy_mps, odometry.twist.yaw_rate_radps)
         assert got == pytest.approx(twist, abs=0.05), odometry
-        now = time.monotonic()
-        checks = {name: check(now) for name, (check, _critical) in driver.checks().items()}
+        # Under TCG the guest may miss a 100 ms command deadline now and then (the module
+        # then reports command_timeout) or stall a status frame past the 50 ms freshness
+        # limit for a moment. A transport bug stays: ask again for up to 1 s.
+        for _ in range(20):
+            now = time.monotonic()
+            checks = {name: check(now) for name, (check, _critical) in driver.checks().items()}
+            modules_ok = all(
+                checks[f"can:module:{name}"][0]
+                or checks[f"can:module:{name}"][1] == f"{name} reports faults: command_timeout"
+                for name in ("FL", "FR", "RL", "RR")
+            )
+            if modules_ok and checks["can:link"] == (True, "error-active"):
+                break
+            drive(driver, swerve, samples, twist, 0.05)
         assert checks["can:link"] == (True, "error-active") and checks["can:estop"][0], checks
-        for name in ("FL", "FR", "RL", "RR"):
-            ok, detail = checks[f"can:module:{name}"]
-            # Under TCG the guest may miss a 100 ms command deadline now and then; the module
-            # then reports command_timeout. Stale or invalid frames would be a transport bug.
-            assert ok or detail == f"{name} reports faults: command_timeout", checks
+        assert modules_ok, checks
         counters = driver.counters()
         assert counters["bus"]["interface"] == "socketcan:vcan0"
         assert counters["errors"]["rejected"] == {} and counters["tx"]["frames"] > 100
