@@ -237,8 +237,14 @@ class BodyPlant:
             if not np.all(np.isfinite(values)):
                 self.bad_datagrams += 1
                 continue
-            self._angles, self._speeds = values[:4], values[4:]
-            self.states_received += 1
+            self.set_module_state(values[:4], values[4:])
+
+    def set_module_state(self, angles_rad: npt.ArrayLike, speeds_mps: npt.ArrayLike) -> None:
+        """The modules' measured steering angles and wheel speeds (`MODULE_NAMES` order): the
+        datagram's content, or the lock-step simulation's modules directly."""
+        self._angles = np.asarray(angles_rad, dtype=np.float64)
+        self._speeds = np.asarray(speeds_mps, dtype=np.float64)
+        self.states_received += 1
 
     def _run(self) -> None:
         period_s = 1.0 / self.settings.rate_hz
