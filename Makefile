@@ -14,8 +14,10 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
+# The mission on generated pasture among 20 people, through every wire protocol, 2 minutes.
 demo: $(STAMP)
-	$(BIN)/swagbot bench --scenario straight --duration 30 --report out/demo-report.json
+	$(BIN)/swagbot bench --scenario mission --duration 120 --seed 0 \
+		--set sim.crowd.max_agents_count=20 --report out/demo-report.json
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -459,6 +459,7 @@ def model_from_settings(
     motion: ImuMotion | None = None,
     *,
     clock: Callable[[], float] = time.monotonic,
+    utc_clock: Callable[[], float] = time.time,
     ack_results: dict[int, int] | None = None,
 ) -> OrientusModel:
     """The emulated IMU as configured: it streams `[imu.packets]` as its stored setting."""
@@ -470,6 +471,7 @@ def model_from_settings(
         device_id=11 if emulator.device == "orientus_v3" else 3,
         ack_results=ack_results,
         clock=clock,
+        utc_clock=utc_clock,
     )
 
 

@@ -291,22 +291,8 @@ class Controller:
     def _make_failsafe(self) -> FailSafe | None:
         if self.lidar_packets is None:
             return None
-        config = self.config
-        area = config.safety.failsafe_area
-        extrinsic = config.lidar.extrinsic
         self._failsafe_queue = self.lidar_packets.subscribe("failsafe", maxlen=64)
-        return FailSafe(
-            config.safety.failsafe,
-            failsafe_area(
-                config.robot.body_radius_m,
-                area.semicircle_radius_m,
-                area.sector_angle_deg,
-                area.sector_base_radius_m,
-                area.sector_speed_gain_s,
-            ),
-            self.latch,
-            (extrinsic.x_m, extrinsic.y_m),
-        )
+        return make_failsafe(self.config, self.latch)
 
     def _failsafe_body(self, stop: threading.Event) -> None:
         # Every packet, as it arrives: a trip reaches the wheels at once, not at the next
@@ -323,34 +309,7 @@ class Controller:
                 self._gate_tick()
 
     def _imu_topics(self) -> Callable[[Any], None]:
-        """One topic per streamed ANPP packet (`imu_system_state`, …); the sink routes by type."""
-        from drivers import anpp_codec
-
-        kinds = {
-            "system_state_rate_hz": anpp_codec.SystemState,
-            "unix_time_rate_hz": anpp_codec.UnixTime,
-            "status_rate_hz": anpp_codec.Status,
-            "raw_sensors_rate_hz": anpp_codec.RawSensors,
-            "acceleration_rate_hz": anpp_codec.Acceleration,
-            "euler_orientation_rate_hz": anpp_codec.EulerOrientation,
-            "quaternion_orientation_rate_hz": anpp_codec.QuaternionOrientation,
-            "angular_velocity_rate_hz": anpp_codec.AngularVelocity,
-        }
-        routes: dict[type, Callable[[Any], None]] = {}
-        for key, rate_hz in self.config.imu.packets.enabled().items():
-            kind = kinds[key]
-            topic: Topic[Any] = self.bus.declare(
-                f"imu_{key.removesuffix('_rate_hz')}", kind, rate_hz, queue=True
-            )
-            self.health.add_topic(topic, critical=False)
-            routes[kind] = topic.publish
-
-        def publish(sample: Any) -> None:
-            route = routes.get(type(sample))
-            if route is not None:  # packets nobody asked for are counted by the driver
-                route(sample)
-
-        return publish
+        return imu_topics(self.config, self.bus, self.health)
 
     def _add_source(self, name: str, source: Source, *, critical: bool = False) -> None:
         runner = SourceRunner(name, source, clock=self.clock)
@@ -737,6 +696,57 @@ def _no_battery() -> None:
 
 def _no_navigation() -> None:
     return None
+
+
+def make_failsafe(config: SwagbotConfig, latch: StopLatch) -> FailSafe:
+    """The per-packet fail-safe as configured, driving `latch`."""
+    area = config.safety.failsafe_area
+    extrinsic = config.lidar.extrinsic
+    return FailSafe(
+        config.safety.failsafe,
+        failsafe_area(
+            config.robot.body_radius_m,
+            area.semicircle_radius_m,
+            area.sector_angle_deg,
+            area.sector_base_radius_m,
+            area.sector_speed_gain_s,
+        ),
+        latch,
+        (extrinsic.x_m, extrinsic.y_m),
+    )
+
+
+def imu_topics(
+    config: SwagbotConfig, bus: TopicBus, health: HealthRegistry
+) -> Callable[[Any], None]:
+    """One topic per streamed ANPP packet (`imu_system_state`, …); the sink routes by type."""
+    from drivers import anpp_codec
+
+    kinds = {
+        "system_state_rate_hz": anpp_codec.SystemState,
+        "unix_time_rate_hz": anpp_codec.UnixTime,
+        "status_rate_hz": anpp_codec.Status,
+        "raw_sensors_rate_hz": anpp_codec.RawSensors,
+        "acceleration_rate_hz": anpp_codec.Acceleration,
+        "euler_orientation_rate_hz": anpp_codec.EulerOrientation,
+        "quaternion_orientation_rate_hz": anpp_codec.QuaternionOrientation,
+        "angular_velocity_rate_hz": anpp_codec.AngularVelocity,
+    }
+    routes: dict[type, Callable[[Any], None]] = {}
+    for key, rate_hz in config.imu.packets.enabled().items():
+        kind = kinds[key]
+        topic: Topic[Any] = bus.declare(
+            f"imu_{key.removesuffix('_rate_hz')}", kind, rate_hz, queue=True
+        )
+        health.add_topic(topic, critical=False)
+        routes[kind] = topic.publish
+
+    def publish(sample: Any) -> None:
+        route = routes.get(type(sample))
+        if route is not None:  # packets nobody asked for are counted by the driver
+            route(sample)
+
+    return publish
 
 
 def body_velocity_mps(command: WheelCommand) -> tuple[float, float]:

@@ -6,6 +6,7 @@ Exit codes: 0 success; 1 the controller crashed or a thread died; 2 bad argument
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -98,6 +99,42 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument("--list-faults", action="store_true", help="list faults and exit")
     bench.add_argument("--list-scenarios", action="store_true", help="list scenarios and exit")
 
+    sim = commands.add_parser(
+        "sim",
+        help="fast lock-step simulation (no wire protocols, no wall-clock pacing)",
+        description="The bench's plant and the controller's algorithms on one virtual clock.",
+    )
+    sim_commands = sim.add_subparsers(dest="sim_command", required=True, metavar="ACTION")
+    sim_run = sim_commands.add_parser(
+        "run", help="run one scenario as fast as the machine allows; writes the bench report"
+    )
+    _add_config_options(sim_run, required=False, default=str(default_config("bench.toml")))
+    sim_run.add_argument(
+        "--scenario",
+        default="mission",
+        choices=("straight", "track", "crowd", "mission"),
+        help="scenario (as swagbot bench's; default mission)",
+    )
+    sim_run.add_argument(
+        "--duration",
+        type=float,
+        default=600.0,
+        metavar="S",
+        help="simulated seconds at most (default 600; ends early when the mission is complete)",
+    )
+    sim_run.add_argument("--seed", type=int, default=0, metavar="N", help="random seed")
+    sim_run.add_argument("--report", metavar="FILE.json", help="write the report here")
+    sim_run.add_argument(
+        "--tracker",
+        choices=("pure_pursuit", "rhec"),
+        help="the path tracker (sets control.tracker)",
+    )
+    sim_run.add_argument(
+        "--full-duration",
+        action="store_true",
+        help="run the whole duration even after the mission is complete",
+    )
+
     config = commands.add_parser("config", help="check, show or document config files")
     config_commands = config.add_subparsers(dest="config_command", required=True, metavar="ACTION")
     check = config_commands.add_parser("check", help="validate config files (exit 2 if bad)")
@@ -178,6 +215,27 @@ def _dispatch(args: argparse.Namespace) -> int:
         config = load_config(args.config, args.sets)
         setup_logging(config.logging.level, config.logging.repeat_window_s)
         return run_controller(config)
+    if args.command == "sim":
+        from swagbot_hw.sim import lockstep
+
+        sets = [*args.sets, *([f'control.tracker="{args.tracker}"'] if args.tracker else [])]
+        config = load_config(args.config, sets)
+        if not (args.duration > 0 and math.isfinite(args.duration)):
+            raise UsageError(f"--duration {args.duration}: must be a positive number of seconds")
+        setup_logging(config.logging.level, config.logging.repeat_window_s, process_name="sim")
+        report_path = Path(args.report) if args.report else None
+        report = lockstep.run_sim(
+            config,
+            lockstep.SimOptions(
+                args.scenario,
+                args.duration,
+                args.seed,
+                report_path,
+                stop_when_complete=not args.full_duration,
+            ),
+        )
+        print(lockstep.summary(report, report_path))
+        return 0
     if args.command == "bench":
         from swagbot_hw.bench import runner
 

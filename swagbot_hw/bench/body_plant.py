@@ -5,18 +5,32 @@ their own process with SocketCAN) send their measured steering angles and wheel 
 this plant over UDP on 127.0.0.1 — the "axles" between the emulated drives and the emulated
 ground (`can.emulator_state_port`, set by `start()`). At `rate_hz` the plant fits the body
 twist to them (swerve odometry), applies the configured slip (`control/vehicle_model.py`,
-`[sim.vehicle]`) and integrates the true pose in the local ENU frame whose origin is the
-GNSS emulator's origin.
+`[sim.vehicle]`) and, with a world, the slope's effects, and integrates the true pose in the
+local ENU frame whose origin is the GNSS emulator's origin.
 
 The GNSS and IMU emulators take their trajectory from here (`gnss_point`, `imu_state`), with
 noise of the configured size on what they report; the true pose goes only to the report's
 `tracking` section and never to the controller. With a world (`heightmap` set), the body
-stands on the terrain: GNSS height and IMU roll and pitch follow it. The motion itself is
-planar (slope does not change the wheels' speed or the slip yet); the GNSS antenna sits at the
-body origin.
+stands on the terrain: GNSS height and IMU roll and pitch follow it, and after the slip the
+twist goes through `apply_slope` with the terrain's gradient under the body (`[sim.vehicle]`
+`traction_coeff`, `traction_slip_coeff`, `side_creep_ratio`; μ_r from `planning.energy`):
+climbing slips more, descending a little less (never faster than the wheels), the surface
+speed projects onto the horizontal by cos ε, and a side slope makes the body creep downhill
+in proportion to its speed; at rest nothing moves. The pose stays planar (x, y, yaw in the
+horizontal plane; the height is the terrain's), and the GNSS antenna sits at the body origin.
 
-Datagram: little-endian `<d4d4d` = sender's monotonic stamp (s), four steering angles (rad),
-four wheel speeds (m/s), `MODULE_NAMES` order.
+Datagrams, little-endian, on the one socket pair (the plant's socket and the sender's):
+
+- module state, emulators → plant: `<d4d4d` = sender's monotonic stamp (s), four steering
+  angles (rad), four wheel speeds (m/s), `MODULE_NAMES` order (72 bytes);
+- slope reply, plant → the sender's address (from `recvfrom`), one per valid state:
+  `<dd` = the stamp of the state it answers (the sender's clock, s), the slope ε along the
+  body's direction of travel (rad, signed, uphill positive, 0 at rest or on flat ground,
+  as `sim/energy.py`) at the last step (16 bytes). `ModuleStateSender.receive` feeds it to
+  the BMS emulator (`BmsEmulator.slope_rad`), which may live in another process.
+
+Either end counts a datagram of the wrong size, with a non-finite field or (a reply) from
+another address or with |ε| ≥ π/2, and drops it; nothing raises.
 """
 
 from __future__ import annotations
@@ -37,10 +51,11 @@ import pymap3d
 from control.closed_loop import body_twist
 from control.swerve import SwerveDrive
 from control.tracker import PathGeometry
-from control.vehicle_model import SlipParameters, integrate_pose
+from control.vehicle_model import SlipParameters, SlopeParameters, apply_slope, integrate_pose
 from drivers.gnss_nmea import FixQuality, TrajectoryPoint
 from drivers.orientus_anpp import ImuState
 from swagbot_hw.bench.plant import Plant
+from swagbot_hw.errors import ConfigError, ConfigProblem
 
 if TYPE_CHECKING:
     from swagbot_hw.sim.terrain import Heightmap
@@ -48,6 +63,7 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 STATE_FORMAT = struct.Struct("<d4d4d")
+REPLY_FORMAT = struct.Struct("<dd")
 
 
 def pack_module_state(stamp_s: float, angles_rad: Any, speeds_mps: Any) -> bytes:
@@ -55,9 +71,34 @@ def pack_module_state(stamp_s: float, angles_rad: Any, speeds_mps: Any) -> bytes
     return STATE_FORMAT.pack(stamp_s, *angles_rad, *speeds_mps)
 
 
+def pack_slope_reply(stamp_s: float, slope_rad: float) -> bytes:
+    """One slope-reply datagram (see the module docstring)."""
+    return REPLY_FORMAT.pack(stamp_s, slope_rad)
+
+
+def unpack_slope_reply(data: bytes) -> tuple[float, float]:
+    """(stamp (s), slope along travel (rad)) of a slope-reply datagram.
+
+    Raises:
+        ValueError: the wrong size, a non-finite field or a slope of π/2 or more.
+    """
+    if len(data) != REPLY_FORMAT.size:
+        raise ValueError(f"slope reply of {len(data)} bytes, not {REPLY_FORMAT.size}")
+    stamp_s, slope_rad = REPLY_FORMAT.unpack(data)
+    if not (math.isfinite(stamp_s) and math.isfinite(slope_rad)):
+        raise ValueError(f"slope reply with a non-finite field ({stamp_s}, {slope_rad})")
+    if not abs(slope_rad) < math.pi / 2:
+        raise ValueError(f"slope reply of {slope_rad} rad, not within ±π/2")
+    return stamp_s, slope_rad
+
+
 class ModuleStateSender:
-    """The emulators' end: sends module states to 127.0.0.1:`port` (never blocks, never
-    raises: the plant may not be listening)."""
+    """The emulators' end: sends module states to 127.0.0.1:`port` and takes the plant's slope
+    replies (never blocks, never raises: the plant may not be listening).
+
+    `slope_rad` is the newest reply's slope (0 until one arrives; kept when the plant goes
+    quiet), `slope_stamp_s` the stamp of the state it answered.
+    """
 
     def __init__(self, port: int) -> None:
         self.port = port
@@ -65,6 +106,10 @@ class ModuleStateSender:
         self._socket.setblocking(False)
         self.sent = 0
         self.errors = 0
+        self.slope_rad = 0.0
+        self.slope_stamp_s = -math.inf
+        self.replies = 0
+        self.bad_replies = 0
 
     def send(self, stamp_s: float, angles_rad: Any, speeds_mps: Any) -> None:
         """Send one state."""
@@ -75,6 +120,32 @@ class ModuleStateSender:
             self.sent += 1
         except OSError:
             self.errors += 1
+
+    def receive(self) -> int:
+        """Take every waiting slope reply (non-blocking); returns how many were valid.
+
+        A reply updates `slope_rad` unless it answers an older state than the one already
+        taken; malformed ones and any from another address than the plant's are counted in
+        `bad_replies` and dropped.
+        """
+        valid = 0
+        while True:
+            try:
+                data, address = self._socket.recvfrom(64)
+            except OSError:  # nothing waiting (BlockingIOError), not bound yet, closed
+                return valid
+            if address[:2] != ("127.0.0.1", self.port):
+                self.bad_replies += 1
+                continue
+            try:
+                stamp_s, slope_rad = unpack_slope_reply(data)
+            except ValueError:
+                self.bad_replies += 1
+                continue
+            valid += 1
+            self.replies += 1
+            if stamp_s >= self.slope_stamp_s:
+                self.slope_stamp_s, self.slope_rad = stamp_s, slope_rad
 
     def close(self) -> None:
         """Close the socket."""
@@ -142,7 +213,13 @@ class TrackingRecorder:
 
 
 class BodyPlant:
-    """The robot's true planar motion on flat ground (an `Emulator` of the plant)."""
+    """The robot's true planar motion, on flat ground or a world's terrain (an `Emulator` of
+    the plant).
+
+    Raises:
+        ConfigError: `sim.vehicle.traction_coeff` not above
+            `planning.energy.rolling_friction_coeff` (no traction left to climb with).
+    """
 
     name = "body"
 
@@ -156,6 +233,24 @@ class BodyPlant:
         self.slip = SlipParameters(
             settings.longitudinal_slip_ratio, settings.yaw_slip_ratio, settings.lateral_slip_s
         )
+        rolling = config.planning.energy.rolling_friction_coeff
+        if not settings.traction_coeff > rolling:
+            raise ConfigError(
+                [
+                    ConfigProblem(
+                        "sim.vehicle.traction_coeff",
+                        f"{settings.traction_coeff:g}",
+                        "not above planning.energy.rolling_friction_coeff",
+                        f"traction_coeff > {rolling:g}",
+                    )
+                ]
+            )
+        self.slope = SlopeParameters(
+            settings.traction_coeff,
+            rolling,
+            settings.traction_slip_coeff,
+            settings.side_creep_ratio,
+        )
         self.origin = (emulator.origin_lat_deg, emulator.origin_lon_deg, emulator.origin_alt_m)
         self.horizontal_sigma_m = emulator.horizontal_sigma_m
         self.quality = FixQuality(emulator.quality)
@@ -165,17 +260,36 @@ class BodyPlant:
         self.x_m, self.y_m = 0.0, 0.0
         self.yaw_rad = math.remainder(math.pi / 2 - math.radians(emulator.heading_deg), math.tau)
         self.twist = (0.0, 0.0, 0.0)
+        #: Slope ε along the direction of travel at the last step (rad, uphill +): the replies'.
+        self.slope_along_travel_rad = 0.0
         self.distance_m = 0.0
         self._angles = np.zeros(4)
         self._speeds = np.zeros(4)
         self.states_received = 0
         self.bad_datagrams = 0
+        self.replies_sent = 0
+        self.reply_errors = 0
         self.tracking: TrackingRecorder | None = None
-        #: The terrain the body stands on (the world sets it): GNSS height, IMU tilt.
-        self.heightmap: Heightmap | None = None
+        self._heightmap: Heightmap | None = None
         self._socket: socket.socket | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+
+    @property
+    def heightmap(self) -> Heightmap | None:
+        """The terrain the body stands on (the world sets it): GNSS height, IMU tilt, slope."""
+        return self._heightmap
+
+    @heightmap.setter
+    def heightmap(self, heightmap: Heightmap | None) -> None:
+        if heightmap is not None and not self.slope.holds_at_rest(heightmap.max_slope_tan):
+            log.warning(
+                "terrain up to %.1f° is steeper than static friction holds (atan μ_t = %.1f°): "
+                "the body model does not slide there",
+                math.degrees(heightmap.max_slope_rad),
+                math.degrees(math.atan(self.slope.traction_coeff)),
+            )
+        self._heightmap = heightmap
 
     # --- lifecycle ---------------------------------------------------------------------------
 
@@ -212,32 +326,47 @@ class BodyPlant:
                 "distance_m": round(self.distance_m, 3),
                 "module_states_received": self.states_received,
                 "bad_datagrams": self.bad_datagrams,
+                "slope_replies_sent": self.replies_sent,
+                "slope_reply_errors": self.reply_errors,
                 "slip": {
                     "longitudinal_ratio": self.slip.longitudinal_ratio,
                     "yaw_ratio": self.slip.yaw_ratio,
                     "lateral_s": self.slip.lateral_s,
+                },
+                "slope": {
+                    "traction_coeff": self.slope.traction_coeff,
+                    "rolling_resistance_coeff": self.slope.rolling_resistance_coeff,
+                    "traction_slip_coeff": self.slope.traction_slip_coeff,
+                    "side_creep_ratio": self.slope.side_creep_ratio,
                 },
             }
 
     # --- the loop ------------------------------------------------------------------------------
 
     def _receive(self) -> None:
-        assert self._socket is not None
+        sock = self._socket
+        assert sock is not None
         while True:
             try:
-                data = self._socket.recv(256)
-            except (BlockingIOError, InterruptedError):
-                return
-            except OSError:
+                data, address = sock.recvfrom(256)
+            except OSError:  # nothing waiting (BlockingIOError), interrupted, closed
                 return
             if len(data) != STATE_FORMAT.size:
                 self.bad_datagrams += 1
                 continue
-            values = np.array(STATE_FORMAT.unpack(data)[1:])
-            if not np.all(np.isfinite(values)):
+            fields = STATE_FORMAT.unpack(data)
+            values = np.array(fields[1:])
+            if not (math.isfinite(fields[0]) and np.all(np.isfinite(values))):
                 self.bad_datagrams += 1
                 continue
             self.set_module_state(values[:4], values[4:])
+            with self._lock:
+                slope_rad = self.slope_along_travel_rad
+            try:
+                sock.sendto(pack_slope_reply(fields[0], slope_rad), address)
+                self.replies_sent += 1
+            except OSError:  # the sender went away: its next state is answered again
+                self.reply_errors += 1
 
     def set_module_state(self, angles_rad: npt.ArrayLike, speeds_mps: npt.ArrayLike) -> None:
         """The modules' measured steering angles and wheel speeds (`MODULE_NAMES` order): the
@@ -260,13 +389,23 @@ class BodyPlant:
             last_s = now
 
     def step(self, dt_s: float, now_s: float) -> None:
-        """Advance the true state by `dt_s` with the latest module state."""
+        """Advance the true state by `dt_s` with the latest module state (slip, then the slope
+        under the body at the step's start when a heightmap is set)."""
         vx, vy, w = body_twist(self.swerve, self._angles, self._speeds, self.slip)
+        heightmap = self._heightmap
+        slope_rad = 0.0
+        if heightmap is not None:
+            x0, y0, yaw0 = self.x_m, self.y_m, self.yaw_rad  # only this thread writes them
+            gradient = heightmap.gradient_at(x0, y0)
+            gradient_x, gradient_y = float(gradient[0]), float(gradient[1])
+            vx, vy, w = apply_slope(vx, vy, w, gradient_x, gradient_y, yaw0, self.slope, self.slip)
+            slope_rad = slope_along_travel_rad(vx, vy, yaw0, gradient_x, gradient_y)
         with self._lock:
             self.x_m, self.y_m, self.yaw_rad = integrate_pose(
                 self.x_m, self.y_m, self.yaw_rad, vx, vy, w, dt_s
             )
             self.twist = (vx, vy, w)
+            self.slope_along_travel_rad = slope_rad
             speed = math.hypot(vx, vy)
             self.distance_m += speed * dt_s
             x, y = self.x_m, self.y_m
@@ -331,6 +470,19 @@ class BodyPlant:
             height_m=float(alt),
             velocity_ned_mps=(vn, ve, 0.0),
         )
+
+
+def slope_along_travel_rad(
+    vx_mps: float, vy_mps: float, yaw_rad: float, gradient_x: float, gradient_y: float
+) -> float:
+    """Slope ε (rad, uphill positive) along the motion of body twist (vx, vy) at yaw `yaw_rad`
+    on terrain of ENU gradient (∂h/∂x, ∂h/∂y): atan(∇h · û), 0 at rest (`sim/energy.py`)."""
+    speed = math.hypot(vx_mps, vy_mps)
+    if speed == 0.0:
+        return 0.0
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    east, north = c * vx_mps - s * vy_mps, s * vx_mps + c * vy_mps
+    return math.atan((gradient_x * east + gradient_y * north) / speed)
 
 
 def add_body_plant(plant: Plant) -> BodyPlant:

@@ -17,15 +17,18 @@ What they model:
   counter frozen. Without supply (relay open) it reports under-voltage and cannot drive.
 - **BMS**: drains a `robot.battery_capacity_wh` battery by the paper's power model
   P = (sin ε + μ cos ε)·m·g·v + P_static (`robot.mass_kg`, `planning.energy`), with v the mean
-  wheel speed of the emulated modules and ε = `slope_rad` (0 until the world simulation sets
-  it); pack voltage from a 16-cell LiFePO4-like open-circuit curve minus I·R.
+  wheel speed of the emulated modules and ε = `slope_rad`, the slope along the body's travel
+  that the body plant replies to the module states with (`ModuleStateSender.receive`, each
+  tick; 0 on flat ground, without a body plant, and until its first reply); pack voltage from
+  a 16-cell LiFePO4-like open-circuit curve minus I·R.
 - **e-stop relay**: closed unless a button or the remote stop is pressed, or the controller's
   heartbeat is missing or its counter frozen for 0.5 s (open until it first appears).
 - **weeder**: the tool moves down/up first-order; a stale command raises it.
 - **heartbeats**: each node's NMT heartbeat with `send_periodic` (BCM on SocketCAN).
 
 What they do not model: bus arbitration and timing, electrical errors (a bus-off is an
-injected error frame), slip (the wheels do what the modules measure), the world's slope.
+injected error frame), slip (the wheels do what the modules measure; the body plant slips),
+the slope's load on the motors' current (only the BMS draws with it).
 """
 
 from __future__ import annotations
@@ -388,6 +391,9 @@ class CanEmulators:
         self._bus_off_pending_restart = False
         self._qdisc_until_s = -math.inf
         self._state_sender: ModuleStateSender | None = None
+        #: The body plant's slope replies taken (valid) and dropped (malformed), all senders.
+        self.slope_replies = 0
+        self.bad_slope_replies = 0
         self.frames_sent = 0
         self.send_errors = 0
         self.commands_accepted = 0
@@ -456,6 +462,9 @@ class CanEmulators:
                 "battery": {
                     "state_of_charge_ratio": round(self.bms.state_of_charge_ratio, 5),
                     "energy_used_j": round(self.bms.used_j, 1),
+                    "slope_rad": round(self.bms.slope_rad, 5),
+                    "slope_replies": self.slope_replies,
+                    "bad_slope_replies": self.bad_slope_replies,
                 },
                 "estop_relay_closed": self.estop.relay_closed(now),
                 "modules": {
@@ -637,12 +646,18 @@ class CanEmulators:
             supply_v = self.bms.voltage_v if relay else 0.0
             for module in self.modules:
                 module.step(dt_s, now, supply_v)
-            if self._state_sender is not None:  # the axles to the plant's ground
-                self._state_sender.send(
+            sender = self._state_sender
+            if sender is not None:  # the axles to the plant's ground
+                sender.send(
                     now,
                     [m.steer_angle_rad for m in self.modules],
                     [m.wheel_speed_mps for m in self.modules],
                 )
+                # The plant's answers to earlier states: the slope the battery climbs.
+                bad_before = sender.bad_replies
+                self.slope_replies += sender.receive()
+                self.bad_slope_replies += sender.bad_replies - bad_before
+                self.bms.slope_rad = sender.slope_rad
             speed = sum(abs(m.wheel_speed_mps) for m in self.modules) / len(self.modules)
             self.bms.step(dt_s, speed)
             self.weeder.step(dt_s, now)

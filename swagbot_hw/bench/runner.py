@@ -31,6 +31,7 @@ from swagbot_hw.bench.registry import (
     apply_controller_fault,
     load_plugins,
 )
+from swagbot_hw.bench.report_lines import outcome_lines
 from swagbot_hw.config import SwagbotConfig
 from swagbot_hw.config.loader import validate_config
 from swagbot_hw.errors import ConfigError, UsageError
@@ -292,9 +293,11 @@ def run_bench(config: SwagbotConfig, options: BenchOptions) -> int:
 
 
 class BenchProgress:
-    """A live line while the bench runs (on a terminal only; logs and tests see nothing):
-    bench time, and what the plant's truth knows — distance driven, waypoints reached,
-    collisions."""
+    """Progress while the bench runs: bench time and what the plant's truth knows (distance
+    driven, waypoints reached, collisions). On a terminal a live bar; otherwise (`make demo`
+    piped to a file, CI) one plain line on stderr every `LINE_PERIOD_S` of bench time."""
+
+    LINE_PERIOD_S = 10.0
 
     def __init__(self, plant: Plant, duration_s: float) -> None:
         self.plant = plant
@@ -302,6 +305,7 @@ class BenchProgress:
         self._progress: Any = None
         self._task: Any = None
         self._next_s = 0.0
+        self._next_line_s = self.LINE_PERIOD_S
 
     def __enter__(self) -> BenchProgress:
         if sys.stderr.isatty():
@@ -320,10 +324,23 @@ class BenchProgress:
         return self
 
     def update(self) -> None:
-        """Refresh (at most 4 times a second)."""
-        if self._progress is None or self.plant.clock() < self._next_s:
+        """Refresh (the bar at most 4 times a second)."""
+        elapsed_s = min(self.plant.elapsed_s(), self.duration_s)
+        if self._progress is None:
+            if elapsed_s >= self._next_line_s and elapsed_s < self.duration_s:
+                self._next_line_s += self.LINE_PERIOD_S
+                print(
+                    f"bench {elapsed_s:.0f}/{self.duration_s:.0f} s: {self._description()}",
+                    file=sys.stderr,
+                    flush=True,
+                )
+            return
+        if self.plant.clock() < self._next_s:
             return
         self._next_s = self.plant.clock() + 0.25
+        self._progress.update(self._task, completed=elapsed_s, description=self._description())
+
+    def _description(self) -> str:
         parts = []
         body = self.plant.world.get("body")
         if body is not None:
@@ -335,11 +352,7 @@ class BenchProgress:
                     f"waypoints {len(world.reached)}/{world.mission_report()['waypoints']}"
                 )
             parts.append(f"collisions {world.collisions}")
-        self._progress.update(
-            self._task,
-            completed=min(self.plant.elapsed_s(), self.duration_s),
-            description=", ".join(parts),
-        )
+        return ", ".join(parts) if parts else "no driving plant"
 
     def __exit__(self, *_exc: object) -> None:
         if self._progress is not None:
@@ -420,15 +433,7 @@ def summary(report: dict[str, Any], code: int, report_path: Path | None) -> str:
                 f"{name} {t['count']} @ {t['rate_hz'] or 0:.1f} Hz" for name, t in topics.items()
             )
         )
-    tracking = report.get("tracking", {})
-    cross = tracking.get("cross_track_m", {})
-    if cross.get("rms") is not None:
-        lines.append(
-            f"  tracking ({tracking.get('tracker', '?')}): cross-track RMS {cross['rms']:.3f} m, "
-            f"max {cross['max']:.3f} m; speed error RMS "
-            f"{tracking['speed_error_mps']['rms'] or 0.0:.3f} m/s; "
-            f"{tracking['progress_m']:.1f} of {tracking['path_length_m']:.1f} m"
-        )
+    lines.extend(outcome_lines(report))
     if report_path is not None:
         lines.append(f"  report: {report_path}")
     return "\n".join(lines)

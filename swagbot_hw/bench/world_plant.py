@@ -146,13 +146,21 @@ class WorldPlant:
             self._thread = None
 
     def _run(self) -> None:
+        # On absolute deadlines, each step over the time that really passed: a loaded machine
+        # stretches the steps instead of losing time (energy and metrics integrate over dt).
         period_s = 1.0 / self.step_hz
-        while not self._stop.wait(period_s):
+        clock = self.plant.clock
+        last_s = clock()
+        due_s = last_s + period_s
+        while not self._stop.wait(max(0.0, due_s - clock())):
+            now_s = clock()
+            due_s = due_s + period_s if due_s + period_s > now_s else now_s + period_s
             try:
-                self.step(period_s)
+                self.step(now_s - last_s)
             except Exception as error:  # keep the world going; the report says what broke
                 log.exception("world step failed")
                 self.errors.append(f"{type(error).__name__}: {error}")
+            last_s = now_s
 
     def step(self, dt_s: float) -> None:
         """One world step: mission truth, then the crowd against the robot's true position
@@ -222,16 +230,23 @@ class WorldPlant:
         return self._waypoints_m.shape[0] > 0
 
     def mission_report(self) -> dict[str, Any]:
-        """The `mission` section: waypoints, reached (true pose, in order), distance and the
-        time from the first motion to the last waypoint reached (or to now)."""
-        end_s = self.reached[-1] if self.reached else self.plant.elapsed_s()
+        """The `mission` section: waypoints, reached (true pose, in order), distance, energy,
+        the time from the first motion to the last waypoint reached (or to now), the first
+        motion's run time and the time the energy was integrated over (first motion to the
+        last waypoint when all are reached, else to now)."""
+        now_s = self.plant.elapsed_s()
+        count = int(self._waypoints_m.shape[0])
+        end_s = self.reached[-1] if self.reached else now_s
+        energy_end_s = self.reached[-1] if len(self.reached) >= count > 0 else now_s
         start_s = self._moving_since_s
         return {
-            "waypoints": int(self._waypoints_m.shape[0]),
+            "waypoints": count,
             "reached": len(self.reached),
             "distance_m": round(self.body.distance_m, 2),
             "energy_j": round(self.energy_j, 1),
             "duration_s": round(end_s - start_s, 2) if start_s is not None else None,
+            "first_motion_s": round(start_s, 2) if start_s is not None else None,
+            "moving_s": round(energy_end_s - start_s, 2) if start_s is not None else None,
         }
 
     def metrics_report(self) -> dict[str, Any]:

@@ -124,13 +124,39 @@ class VehicleSimSettings(Section):
         ge=0.0,
         le=5.0,
     )
+    # Slope (`control/vehicle_model.py`, `apply_slope`); μ_r is planning.energy's.
+    traction_coeff: float = setting(
+        0.6,
+        "Traction coefficient μ_t of the wheels on the ground (most tractive force over "
+        "normal load; ≈ 0.6 tyres on grass, 0.3 wet grass, 0.8 dry soil); must exceed "
+        "planning.energy.rolling_friction_coeff.",
+        ge=0.1,
+        le=1.5,
+    )
+    traction_slip_coeff: float = setting(
+        0.1,
+        "κ of the slope's slip Δs = −κ·ln(1 − tan ε/(μ_t − μ)) (Janosi–Hanamoto shear "
+        "law: shear modulus ≈ 2 cm over a ≈ 0.2 m contact length); 0: slope adds no slip.",
+        ge=0.0,
+        le=1.0,
+    )
+    side_creep_ratio: float = setting(
+        0.2,
+        "Downhill creep across the track per speed per sine of the side slope: "
+        "m·g/C_α (2.2 kN over ≈ 10 kN/rad cornering stiffness of four tyres on grass); "
+        "0: none.",
+        ge=0.0,
+        le=2.0,
+    )
     rate_hz: float = setting(100.0, "Integration rate of the body's motion.", ge=10.0, le=1000.0)
 
 
 class SimSettings(Section):
     """The simulated world."""
 
-    vehicle: VehicleSimSettings = setting(VehicleSimSettings(), "Robot body and wheel slip.")
+    vehicle: VehicleSimSettings = setting(
+        VehicleSimSettings(), "Robot body: wheel slip and the slope's effects."
+    )
     crowd: CrowdSettings = setting(CrowdSettings(), "Crowd model.")
     trial: TrialSettings = setting(TrialSettings(), "Trial mission.")
 

@@ -204,7 +204,7 @@ def test_silent_wheel_module_trips_the_watchdog_and_recovers(
         "--scenario",
         "static",
         "--duration",
-        "5",
+        "7",  # clear due at ~3.5 s: the margin is for a loaded machine's slow status frames
         "--fault",
         "can_silent_module@1.5:1",
         "--report",
