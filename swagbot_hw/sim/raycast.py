@@ -3,8 +3,8 @@
 `WorldCaster` is a `drivers.vlp16_device.RayCaster`: the device model hands it rays in the
 base frame (the sensor extrinsic already applied), it moves them into the world with the
 robot's pose at that moment and returns the range to the nearest surface and its
-reflectivity. Pure numpy, vectorised over rays; one core keeps up with the VLP-16's 754
-packets/s (figures in `docs/terrain.md`).
+reflectivity. Numpy, vectorised over rays, but for the terrain march: compiled with numba,
+one scalar loop per ray, outside the GIL (`terrain_march.py`; figures in `BENCHMARKS.md`).
 
 Method (details and accuracy in `docs/terrain.md`):
 
@@ -42,9 +42,9 @@ from swagbot_hw.sim.terrain import (
     Heightmap,
     Solids,
     TerrainMap,
-    clamped_cells,
     standing_cylinders,
 )
+from swagbot_hw.sim.terrain_march import march
 
 FloatArray = npt.NDArray[np.float64]
 IndexArray = npt.NDArray[np.intp]
@@ -202,21 +202,6 @@ class TerrainTable:
             heightmap.max_height_m,
         )
 
-    def sample(self, x: FloatArray, y: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """(height (m), local slope bound (tan)) at world (x, y), 1-d float64 arrays."""
-        j, fx, fy = clamped_cells(x, y, self.shape, self.origin_m, self.resolution_m)
-        c = self.cells[j].T
-        h = c[3] * fy
-        h += c[1]
-        h *= fx
-        h += c[0]
-        h += c[2] * fy
-        return h, c[4]
-
-
-# Rows of the per-ray state in the march (one column per active ray).
-_OX, _OY, _OZ, _DX, _DY, _DZ, _DXY, _END, _INV_APPROACH, _MIN_STEP, _REACH = range(11)
-
 
 def cast_terrain(
     terrain: Heightmap | TerrainTable,
@@ -226,141 +211,38 @@ def cast_terrain(
     settings: MarchSettings | None = None,
 ) -> FloatArray:
     """Range along each ray (unit directions) to the terrain (m), inf where none before
-    `t_end_m` (per ray). A ray starting below the terrain returns nothing."""
+    `t_end_m` (per ray). A ray starting below the terrain returns nothing. The march runs
+    compiled, one ray at a time, without the GIL (`terrain_march.march`)."""
     settings = settings if settings is not None else MarchSettings()
     table = (
         terrain if isinstance(terrain, TerrainTable) else TerrainTable.of(terrain, settings.tile_m)
     )
-    n = origins.shape[0]
-    result = np.full(n, np.inf)
-    if n == 0:
-        return result
-    h_min, h_max = table.min_height_m, table.max_height_m
-    slope = table.slope_tan
-    ox, oy, oz = origins[:, 0], origins[:, 1], origins[:, 2]
-    dx, dy, dz = directions[:, 0], directions[:, 1], directions[:, 2]
-    dxy = np.hypot(dx, dy)
-    approach = slope * dxy - dz  # the fastest the gap to the terrain can close, per metre
-    with np.errstate(divide="ignore", invalid="ignore"):
-        down = dz < 0
-        t_top = np.where(down, (oz - h_max) / -dz, np.where(oz <= h_max, 0.0, np.inf))
-        t_lo = np.where(oz <= h_max, 0.0, t_top)
-        t_bottom = np.where(down, (oz - h_min) / -dz, np.inf)
-        t_climb = np.where(dz > 0, (h_max - oz) / dz, np.inf)  # above every crest after this
-        t_hi = np.minimum(np.minimum(t_end_m, t_bottom), np.maximum(t_climb, 0.0))
-        live = np.flatnonzero((t_lo <= t_hi) & (approach > 0))
-        if live.size == 0:
-            return result
-        min_step = np.clip(
-            2 * settings.max_skipped_m / (slope * dxy + np.abs(dz)),
-            settings.min_step_floor_m,
-            settings.min_step_ceiling_m,
-        )
-        state = np.stack(
-            [
-                ox[live], oy[live], oz[live], dx[live], dy[live], dz[live], dxy[live],
-                t_hi[live], 1.0 / approach[live], min_step[live],
-                table.tile_m / np.maximum(dxy[live], 1e-9),
-            ]
-        )  # fmt: skip
-
-    index = live
-    t = t_lo[live]
-    t_prev = np.full(live.size, -1.0)
-    f_prev = np.zeros(live.size)
-    brackets: list[tuple[IndexArray, FloatArray, FloatArray, FloatArray, FloatArray]] = []
-    landed: list[tuple[IndexArray, FloatArray, FloatArray]] = []
-    for _ in range(settings.max_iterations):
-        height, local_slope = table.sample(state[_OX] + t * state[_DX], state[_OY] + t * state[_DY])
-        gap = state[_OZ] + t * state[_DZ] - height
-        below = gap < 0
-        close = gap <= settings.accept_m
-        close &= ~below
-        if close.any():
-            landed.append((index[close], t[close], gap[close]))
-        crossed = below & (t_prev >= 0)
-        if crossed.any():
-            brackets.append(
-                (index[crossed], t_prev[crossed], t[crossed], f_prev[crossed], gap[crossed])
-            )
-        going = ~(close | below) & (t < state[_END])
-        keep = np.flatnonzero(going)
-        if keep.size == 0:
-            break
-        if keep.size < index.size:
-            state, index, t, gap, local_slope = (
-                state[:, keep], index[keep], t[keep], gap[keep], local_slope[keep]
-            )  # fmt: skip
-        # The safe step: the larger of the global and the tile-local Lipschitz steps (the
-        # local one only as far as its tiles reach), never below the minimum step.
-        local_approach = local_slope * state[_DXY] - state[_DZ]
-        np.maximum(local_approach, 1e-12, out=local_approach)
-        step = np.minimum(gap / local_approach, state[_REACH])
-        np.maximum(step, gap * state[_INV_APPROACH], out=step)
-        np.maximum(step, state[_MIN_STEP], out=step)
-        t_prev, f_prev = t, gap
-        t = np.minimum(t + step, state[_END])
-    if landed:
-        # Within `accept_m` above the ground; along a grazing ray that can still be far
-        # short of the crossing. Step to where the local tangent plane meets the ray: below
-        # the ground there, bisect; above, keep whichever point is nearer the ground.
-        ray, t_0, gap_0 = (np.concatenate([item[k] for item in landed]) for k in range(3))
-        gx, gy = _gradient(table, ox[ray] + t_0 * dx[ray], oy[ray] + t_0 * dy[ray])
-        closing = gx * dx[ray] + gy * dy[ray] - dz[ray]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ahead = np.where(closing > 0, gap_0 / closing, 0.0)
-        t_1 = np.minimum(t_0 + np.minimum(ahead, settings.min_step_ceiling_m), t_hi[ray])
-        gap_1 = (
-            oz[ray]
-            + t_1 * dz[ray]
-            - table.sample(ox[ray] + t_1 * dx[ray], oy[ray] + t_1 * dy[ray])[0]
-        )
-        under = gap_1 < 0
-        if under.any():
-            brackets.append((ray[under], t_0[under], t_1[under], gap_0[under], gap_1[under]))
-        over = ~under
-        result[ray[over]] = np.where(gap_1 <= gap_0, t_1, t_0)[over]
-    if brackets:
-        # One bisection for all brackets: its cost is per call, not per ray.
-        ray, t_a, t_b, f_a, f_b = (np.concatenate([b[k] for b in brackets]) for k in range(5))
-        geometry = (ox[ray], oy[ray], oz[ray], dx[ray], dy[ray], dz[ray])
-        result[ray] = _bisect(table, t_a, t_b, f_a, f_b, geometry, settings.bracket_m)
-    return result
-
-
-def _gradient(table: TerrainTable, x: FloatArray, y: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """(∂h/∂x, ∂h/∂y) at world (x, y); clamped outside, where it is taken as the edge's."""
+    if origins.shape[0] == 0:
+        return np.full(0, np.inf)
     ny, nx = table.shape
-    scale = 1.0 / table.resolution_m
-    fx = np.clip((x - table.origin_m[0]) * scale, 0.0, nx - 1)
-    fy = np.clip((y - table.origin_m[1]) * scale, 0.0, ny - 1)
-    i = np.minimum(fx.astype(np.intp), nx - 2)
-    j = np.minimum(fy.astype(np.intp), ny - 2)
-    c = table.cells[j * (nx - 1) + i]
-    return (c[:, 1] + c[:, 3] * (fy - j)) * scale, (c[:, 2] + c[:, 3] * (fx - i)) * scale
-
-
-def _bisect(
-    table: TerrainTable,
-    t_a: FloatArray,
-    t_b: FloatArray,
-    f_a: FloatArray,
-    f_b: FloatArray,
-    geometry: tuple[FloatArray, ...],
-    bracket_m: float,
-) -> FloatArray:
-    """Shrink brackets (gap f_a ≥ 0 at t_a, f_b < 0 at t_b) to `bracket_m`, then interpolate."""
-    ox, oy, oz, dx, dy, dz = geometry
-    width = float(np.max(t_b - t_a))
-    for _ in range(max(0, math.ceil(math.log2(max(width, bracket_m) / bracket_m)))):
-        t_mid = 0.5 * (t_a + t_b)
-        f_mid = oz + t_mid * dz - table.sample(ox + t_mid * dx, oy + t_mid * dy)[0]
-        above = f_mid >= 0
-        t_a = np.where(above, t_mid, t_a)
-        f_a = np.where(above, f_mid, f_a)
-        t_b = np.where(above, t_b, t_mid)
-        f_b = np.where(above, f_b, f_mid)
-    return t_a + (t_b - t_a) * f_a / (f_a - f_b)
+    return march(
+        table.cells,
+        ny,
+        nx,
+        table.origin_m[0],
+        table.origin_m[1],
+        table.resolution_m,
+        np.array([table.slope_tan, table.min_height_m, table.max_height_m, table.tile_m]),
+        np.array(
+            [
+                settings.max_skipped_m,
+                settings.min_step_floor_m,
+                settings.min_step_ceiling_m,
+                settings.accept_m,
+                settings.bracket_m,
+                settings.max_iterations,
+            ],
+            dtype=np.float64,
+        ),
+        np.ascontiguousarray(origins, np.float64),
+        np.ascontiguousarray(directions, np.float64),
+        np.ascontiguousarray(np.broadcast_to(t_end_m, origins.shape[:1]), np.float64),
+    )
 
 
 # --- obstacles -------------------------------------------------------------------------------

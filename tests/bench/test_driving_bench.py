@@ -194,9 +194,9 @@ def test_mission_on_pasture_reaches_its_first_waypoint_and_the_plant_keeps_up(
     mission = report["mission"]
     assert 5 <= mission["waypoints"] <= 12
     assert mission["reached"] >= 1  # ≈ 28 m away, behind the robot's start heading
-    # The paper's power model over the drive: at least P_static the whole time, and about
-    # 370 W at 1 m/s on the flat (≤ 6° slopes move it by less than ±60 %).
-    assert 203.0 * mission["duration_s"] <= mission["energy_j"] <= 600.0 * mission["duration_s"]
+    # The paper's power model over the time in motion: at least P_static the whole time, and
+    # about 370 W at 1 m/s on the flat (≤ 6° slopes move it by less than ±60 %).
+    assert 203.0 * mission["moving_s"] <= mission["energy_j"] <= 600.0 * mission["moving_s"]
     metrics = report["metrics"]
     assert metrics["windows"] >= 20
     # Medians over 1 s windows; the first ~25 s are a slow turn back towards the first
