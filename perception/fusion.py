@@ -150,11 +150,12 @@ def iou_matrix(
 def fuse(
     clusters: Sequence[Cluster],
     detections: Sequence[Detection],
-    calibration: CameraCalibration,
+    calibration: CameraCalibration | None,
     settings: FusionSettings,
     ground_z_m: npt.ArrayLike | None = None,
 ) -> FusionResult:
-    """Pair clusters (in `base`) with one frame's detections; see the module docstring."""
+    """Pair clusters (in `base`) with one frame's detections; see the module docstring.
+    Without detections (or a calibration) nothing is projected: the gates alone decide."""
     count = len(clusters)
     if ground_z_m is None:
         ground = np.array([c.min_m[2] for c in clusters], dtype=float)
@@ -164,7 +165,9 @@ def fuse(
             raise ValueError(f"ground_z_m has {ground.shape[0]} values for {count} clusters")
     heights = [float(c.max_m[2] - g) for c, g in zip(clusters, ground, strict=True)]
     extents = [float(max(c.size_m[0], c.size_m[1])) for c in clusters]
-    boxes = projected_boxes(clusters, calibration)
+    boxes: list[tuple[float, float, float, float] | None] = [None] * count
+    if calibration is not None and detections:
+        boxes = projected_boxes(clusters, calibration)
     visible = [i for i, box in enumerate(boxes) if box is not None]
     pairs: dict[int, int] = {}
     if visible and detections:

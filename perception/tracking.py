@@ -163,6 +163,10 @@ class TrackingResult:
     rejected_clusters_count: int = 0
     refused_births_count: int = 0
     counters: TrackerCounters = field(default_factory=TrackerCounters)
+    #: Per input cluster, in input order: the track it updated or started, -1 for none
+    #: (a non-finite centroid, a refused birth). The fusion stage uses it to put the camera's
+    #: class on the right track.
+    cluster_track_ids: tuple[int, ...] = ()
 
     @property
     def ok(self) -> bool:
@@ -401,6 +405,8 @@ class MultiObjectTracker:
         all_centroids_m = np.array([c.centroid_m for c in clusters]).reshape(-1, 3)
         finite = np.isfinite(all_centroids_m).all(axis=1)
         usable = [c for c, ok in zip(clusters, finite, strict=True) if ok]
+        usable_index = np.flatnonzero(finite)
+        cluster_track_ids = [-1] * len(clusters)
         centroids_m = all_centroids_m[finite]
         rejected = len(clusters) - len(usable)
 
@@ -432,6 +438,7 @@ class MultiObjectTracker:
         used_clusters: set[int] = set()
         for track_index, cluster_index in pairs:
             track, cluster = tracks[track_index], usable[cluster_index]
+            cluster_track_ids[int(usable_index[cluster_index])] = track.track_id
             track.filter.update(cluster.centroid_m.reshape(3, 1))
             track.confidence = min(1.0, track.confidence + settings.hit_increment_ratio)
             track.confirmed |= track.confidence >= settings.confirm_confidence_ratio
@@ -459,7 +466,8 @@ class MultiObjectTracker:
             if len(self._tracks) >= settings.max_tracks_count:
                 refused += 1
                 continue
-            self._start_track(stamp_s, cluster)
+            track_id = self._start_track(stamp_s, cluster)
+            cluster_track_ids[int(usable_index[cluster_index])] = track_id
             started += 1
 
         counters = self._counters
@@ -483,6 +491,7 @@ class MultiObjectTracker:
             rejected_clusters_count=rejected,
             refused_births_count=refused,
             counters=self._counters,
+            cluster_track_ids=tuple(cluster_track_ids),
         )
 
     def update_class(self, track_id: int, object_class: ObjectClass, score_ratio: float) -> bool:
@@ -523,7 +532,7 @@ class MultiObjectTracker:
         )
         return TrackingResult(stamp_s=stamp_s, status=status, counters=self._counters)
 
-    def _start_track(self, stamp_s: float, cluster: Cluster) -> None:
+    def _start_track(self, stamp_s: float, cluster: Cluster) -> int:
         kalman = KalmanFilter(dim_x=_STATE_DIM, dim_z=_MEASUREMENT_DIM)
         kalman.x = np.concatenate([cluster.centroid_m, np.zeros(3)]).reshape(_STATE_DIM, 1)
         kalman.P = self._initial_covariance.copy()
@@ -540,6 +549,7 @@ class MultiObjectTracker:
         )
         self._tracks[track.track_id] = track
         self._next_id += 1
+        return track.track_id
 
     @staticmethod
     def _state(track: _Track, stamp_s: float) -> TrackState:

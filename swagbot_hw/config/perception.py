@@ -543,6 +543,13 @@ class FusionSettings(Section):
         le=1.0,
         paper="§3.1.3",
     )
+    max_detection_age_s: float = setting(
+        0.15,
+        "A camera frame fuses with a rotation only if their stamps are this close (a person "
+        "walking at 1.5 m/s moves 0.2 m in that time).",
+        ge=0.0,
+        le=2.0,
+    )
     class_gain_ratio: float = setting(
         0.5,
         "Weight of one paired detection's score in a track's class confidence (exponential "

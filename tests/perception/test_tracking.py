@@ -361,6 +361,31 @@ def test_non_finite_centroids_are_dropped_and_counted() -> None:
     assert result.rejected_clusters_count == 2
     assert result.started_count == 1
     assert tracker.counters.rejected_clusters_count == 2
+    # The dropped clusters map to no track; the good one to the track it started.
+    assert result.cluster_track_ids[:2] == (-1, -1)
+    assert result.cluster_track_ids[2] == tracker.tracks(include_tentative=True)[0].track_id
+
+
+def test_each_cluster_names_the_track_it_updated_or_started() -> None:
+    tracker = MultiObjectTracker(TrackingSettings())
+    rng = np.random.default_rng(5)
+    a, b = np.array([0.0, 0.0]), np.array([5.0, 0.0])
+    first = tracker.update(T0_S, [walker_cluster(a, rng), walker_cluster(b, rng)])
+    assert len(set(first.cluster_track_ids)) == 2 and -1 not in first.cluster_track_ids
+    # Next rotation, listed the other way round, plus a newcomer: same IDs, one new.
+    step = np.array([0.1, 0.0])
+    newcomer = np.array([0.0, 8.0])
+    second = tracker.update(
+        T0_S + PERIOD_S,
+        [
+            walker_cluster(b + step, rng),
+            walker_cluster(newcomer, rng),
+            walker_cluster(a + step, rng),
+        ],
+    )
+    ids = second.cluster_track_ids
+    assert (ids[0], ids[2]) == (first.cluster_track_ids[1], first.cluster_track_ids[0])
+    assert ids[1] not in first.cluster_track_ids and ids[1] > 0
 
 
 @pytest.mark.parametrize(

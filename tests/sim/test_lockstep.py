@@ -77,6 +77,10 @@ def test_bench_and_sim_agree_on_the_metrics_for_the_same_seed(
             str(seed),
             "--set",
             NO_CROWD[0],
+            # The sim has no camera; without it the bench's plant also keeps up on a loaded
+            # 2-core machine, which the comparison needs (a starved bench stops and goes).
+            "--set",
+            "camera.enabled=false",
             "--report",
             str(bench_path),
         ],
