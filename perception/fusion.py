@@ -17,7 +17,8 @@ A cluster's height is its top above the ground under it: `ground_z_m` per cluste
 caller has the ground model, else the cluster's own lowest point (which sits ≈ the ground
 tolerance above the ground, ground segmentation having taken the points below).
 
-`ClassBelief` keeps a track's class confidence across frames (`class_gain_ratio`).
+A paired cluster's class goes to its track (`MultiObjectTracker.update_class`), which keeps
+the class scores across frames.
 """
 
 from __future__ import annotations
@@ -202,40 +203,3 @@ def fuse(
         else:
             gated_out += 1
     return FusionResult(tuple(objects), len(pairs), len(detections) - len(pairs), gated_out)
-
-
-class ClassBelief:
-    """A track's class confidence per gated class, updated by each paired detection.
-
-    For the detection's class c ← c + gain·(score − c); for the other classes
-    c ← c·(1 − gain·score): repeated confident detections of one class drive it towards their
-    score and the rest towards 0. `object_class` is the most confident class, or `UNKNOWN`
-    while none has reached `min_ratio`.
-    """
-
-    def __init__(self, gain_ratio: float, min_ratio: float = 0.3) -> None:
-        self.gain_ratio = gain_ratio
-        self.min_ratio = min_ratio
-        self.confidence: dict[ObjectClass, float] = dict.fromkeys(GATED_CLASSES, 0.0)
-
-    def update(self, object_class: ObjectClass, score_ratio: float) -> None:
-        """Take one paired detection (an `UNKNOWN` class or a non-finite score is ignored)."""
-        if object_class not in self.confidence or not np.isfinite(score_ratio):
-            return
-        score = min(max(float(score_ratio), 0.0), 1.0)
-        for key, value in self.confidence.items():
-            if key is object_class:
-                self.confidence[key] = value + self.gain_ratio * (score - value)
-            else:
-                self.confidence[key] = value * (1.0 - self.gain_ratio * score)
-
-    @property
-    def object_class(self) -> ObjectClass:
-        best = max(self.confidence, key=lambda c: self.confidence[c])
-        return best if self.confidence[best] >= self.min_ratio else ObjectClass.UNKNOWN
-
-    @property
-    def confidence_ratio(self) -> float:
-        """The confidence of `object_class` (0 while `UNKNOWN`)."""
-        best = self.object_class
-        return self.confidence[best] if best is not ObjectClass.UNKNOWN else 0.0

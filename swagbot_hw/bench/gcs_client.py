@@ -322,8 +322,8 @@ class GcsClient:
                         and not self._stop.is_set()
                     ):
                         self.pump(0.1)  # heartbeats go on while we wait, as a GCS's do
-                    self.answers["arm"] = self.result_name(
-                        self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+                    self.answers["arm"] = self._until_accepted(
+                        mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1
                     )
                     if self.start_mission:
                         self.answers["start"] = self._start_mission()
@@ -340,12 +340,16 @@ class GcsClient:
                 log.error("bench GCS: %s", self.error)
 
     def _start_mission(self) -> str:
-        # As an operator would: a start denied because the robot is not ready yet (no
-        # position in its first seconds, someone in front of it) is asked again, every
-        # START_RETRY_S for up to START_TIMEOUT_S.
+        return self._until_accepted(mavlink.MAV_CMD_MISSION_START, 0, 0)
+
+    def _until_accepted(self, command: int, *params: float) -> str:
+        # As an operator would: a command denied or unanswered because the robot is not
+        # ready yet (no position in its first seconds, someone in front of it, a loaded
+        # machine slow to answer) is asked again, every START_RETRY_S for up to
+        # START_TIMEOUT_S.
         deadline_s = time.monotonic() + START_TIMEOUT_S
         while True:
-            answer = self.result_name(self.command(mavlink.MAV_CMD_MISSION_START, 0, 0))
+            answer = self.result_name(self.command(command, *params))
             if answer == "MAV_RESULT_ACCEPTED" or time.monotonic() >= deadline_s:
                 return answer
             self.pump(START_RETRY_S)

@@ -550,13 +550,6 @@ class FusionSettings(Section):
         ge=0.0,
         le=2.0,
     )
-    class_gain_ratio: float = setting(
-        0.5,
-        "Weight of one paired detection's score in a track's class confidence (exponential "
-        "update: c ← c + gain·(score − c) for its class, c ← c·(1 − gain·score) for the others).",
-        gt=0.0,
-        le=1.0,
-    )
     person: SizeGateSettings = setting(
         SizeGateSettings(min_height_m=0.8, max_height_m=2.2, max_extent_m=1.2), "Person."
     )

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from drivers.camera import CameraCalibration
-from perception.fusion import ClassBelief, envelope_gate, fuse, iou_matrix, projected_boxes
+from perception.fusion import envelope_gate, fuse, iou_matrix, projected_boxes
 from perception.types import Cluster
 from swagbot_hw.config import load_config
 from swagbot_hw.config.perception import FusionSettings
@@ -122,20 +122,6 @@ def test_iou_of_known_boxes() -> None:
     assert iou[0, 0] == pytest.approx(50.0 / 150.0)
     assert iou[0, 1] == 0.0
     assert iou_matrix([], [(0.0, 0.0, 1.0, 1.0)]).shape == (0, 1)
-
-
-def test_class_belief_follows_repeated_detections_and_forgets_a_stray_one() -> None:
-    belief = ClassBelief(SETTINGS.class_gain_ratio)
-    assert belief.object_class is ObjectClass.UNKNOWN
-    for _ in range(5):
-        belief.update(ObjectClass.PERSON, 0.9)
-    assert belief.object_class is ObjectClass.PERSON
-    assert belief.confidence_ratio == pytest.approx(0.9, abs=0.05)
-    belief.update(ObjectClass.SHEEP, 0.6)
-    assert belief.object_class is ObjectClass.PERSON
-    belief.update(ObjectClass.UNKNOWN, 1.0)
-    belief.update(ObjectClass.PERSON, float("nan"))
-    assert belief.object_class is ObjectClass.PERSON
 
 
 def test_envelope_gate_and_a_gate_that_admits_nothing_is_refused(write_toml) -> None:  # type: ignore[no-untyped-def]
