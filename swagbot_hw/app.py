@@ -765,11 +765,11 @@ def log_effective_config(config: SwagbotConfig) -> None:
     )
 
 
-def install_signal_handlers(controller: Controller) -> None:
-    """SIGTERM and SIGINT request a clean shutdown (main thread only)."""
+def install_signal_handlers(request_shutdown: Callable[[str], None]) -> None:
+    """SIGTERM and SIGINT call `request_shutdown(signal name)` (main thread only)."""
 
     def handler(signum: int, _frame: FrameType | None) -> None:
-        controller.request_shutdown(signal.Signals(signum).name)
+        request_shutdown(signal.Signals(signum).name)
 
     signal.signal(signal.SIGTERM, handler)
     signal.signal(signal.SIGINT, handler)
@@ -793,10 +793,16 @@ def run_controller(config: SwagbotConfig, hooks: ControllerHooks | None = None) 
     listen for the bench's stop and send the report back.
     """
     hooks = hooks or ControllerHooks()
+    # Handlers first: building the controller takes seconds on a loaded machine, and a
+    # SIGINT then must not be lost (it was: the process ran on after the operator's ^C).
+    early: list[str] = []
+    install_signal_handlers(early.append)
     log_effective_config(config)
     sys.setswitchinterval(config.runtime.gil_switch_interval_ms / 1e3)
     controller = Controller(config)
-    install_signal_handlers(controller)
+    install_signal_handlers(controller.request_shutdown)
+    if early:
+        controller.request_shutdown(early[0])
     if hooks.on_built:
         hooks.on_built(controller)
     controller.start()

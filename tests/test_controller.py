@@ -174,10 +174,33 @@ def test_effective_config_is_logged_once(swagbot_cmd: list[str]) -> None:
     )
     time.sleep(3.0)
     process.send_signal(signal.SIGINT)
-    stderr = process.communicate(timeout=10)[1]
+    try:
+        stderr = process.communicate(timeout=30)[1]  # a loaded machine shuts down slowly
+    finally:
+        if process.poll() is None:
+            process.kill()
     lines = [line for line in stderr.splitlines() if "effective config:" in line]
     assert len(lines) == 1
     assert '"control":{"budget_ms":5.0,"cpus":[],"rate_hz":25.0}' in lines[0]
+
+
+@pytest.mark.parametrize("after_s", [0.3, 1.0])
+def test_a_sigint_during_start_up_ends_the_process(swagbot_cmd: list[str], after_s: float) -> None:
+    # An operator's ^C while the controller is still being built (seconds on a loaded
+    # machine) must end it, not be lost.
+    process = subprocess.Popen(
+        [*swagbot_cmd, "run", "--config", str(CONFIG_DIR / "bench.toml")],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    time.sleep(after_s)
+    process.send_signal(signal.SIGINT)
+    try:
+        process.communicate(timeout=30)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    assert process.returncode in (0, -signal.SIGINT, 128 + signal.SIGINT, 1)
 
 
 def test_manual_joystick_drives_the_emulated_wheels_through_the_gate() -> None:
@@ -194,15 +217,27 @@ def test_manual_joystick_drives_the_emulated_wheels_through_the_gate() -> None:
     controller = Controller(config)
     controller.start()
     try:
-        time.sleep(1.0)  # devices up, watchdog rules healthy
+        # Devices up and every watchdog rule healthy: 1 s when quiet, longer when loaded.
+        deadline = time.monotonic() + 15.0
+        while time.monotonic() < deadline and (
+            time.monotonic() < deadline - 14.0 or controller.latch.active
+        ):
+            time.sleep(0.1)
         assert controller.vehicle.request_arm(ArmRequest(True, "test")).ok
         assert controller.vehicle.request_mode(ModeRequest(Mode.MANUAL, "test")).ok
-        deadline = time.monotonic() + 4.0
-        while time.monotonic() < deadline:
+        # Stick held forward for 4 s (the ramps take 1 s), longer if the wheels lag behind.
+        start = time.monotonic()
+        while True:
             controller.manual_input.publish(ManualInput(controller.clock(), 1.0, 0.0, 0.0, 0, "t"))
             time.sleep(0.05)
-        sent = controller.wheel_cmd.latest()
-        status = controller.wheel_status.latest() if controller.wheel_status else None
+            sent = controller.wheel_cmd.latest()
+            status = controller.wheel_status.latest() if controller.wheel_status else None
+            elapsed = time.monotonic() - start
+            settled = status is not None and all(
+                abs(m.wheel_speed_mps - 0.5) < 0.1 for m in status.modules
+            )
+            if (elapsed > 4.0 and settled) or elapsed > 12.0:
+                break
     finally:
         controller.request_shutdown("test")
         assert controller.shutdown() == 0
