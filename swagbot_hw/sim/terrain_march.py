@@ -93,6 +93,11 @@ def march(
     for r in range(n):
         ox, oy, oz = origins[r, 0], origins[r, 1], origins[r, 2]
         dx, dy, dz = directions[r, 0], directions[r, 1], directions[r, 2]
+        # A non-finite ray returns nothing: int() of a NaN cell coordinate would index
+        # outside the table (numba does not bounds-check).
+        finite = math.isfinite(ox) and math.isfinite(oy) and math.isfinite(oz)
+        if not (finite and math.isfinite(dx) and math.isfinite(dy) and math.isfinite(dz)):
+            continue
         dxy = math.hypot(dx, dy)
         approach = slope * dxy - dz  # the fastest the gap to the terrain can close, per metre
         if dz < 0:

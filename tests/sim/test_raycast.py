@@ -321,3 +321,13 @@ def test_a_robot_on_a_slope_stands_along_its_normal() -> None:
     assert np.allclose(heading, [math.cos(math.radians(30)), math.sin(math.radians(30))])
     assert pose.z_m == pytest.approx(0.5)
     assert np.allclose(pose.to_world([0.0, 0.0, 0.0]), [3.0, 4.0, 0.5])
+
+
+def test_non_finite_rays_return_nothing_and_do_not_touch_memory_outside_the_map() -> None:
+    plane = Heightmap.plane((40.0, 40.0), 1.0)
+    origins = np.array([[np.nan, 0.0, 1.0], [0.0, np.inf, 1.0], [0.0, 0.0, 1.0], [0.0, 0.0, 1.0]])
+    down = np.array([0.6, 0.0, -0.8])
+    directions = np.array([down, down, [np.nan, 0.0, -1.0], down])
+    t = cast_terrain(plane, origins, directions, np.full(4, MAX_RANGE_M))
+    assert np.isinf(t[:3]).all()
+    assert t[3] == pytest.approx(1.25, abs=0.01)  # the finite ray still hits, 1 m / 0.8
