@@ -401,6 +401,15 @@ class GroundResult:
         return self.count(GroundLabel.UNKNOWN)
 
 
+@dataclass(frozen=True, eq=False)
+class StampedGroundModel:
+    """A rotation's ground model with that rotation's stamp (the `ground_model` topic): the
+    fail-safe judges its packets against it while it is fresh enough (`docs/safety.md`)."""
+
+    stamp_s: float
+    model: GroundModel
+
+
 def _neighbourhood_minimum(low: FloatArray) -> FloatArray:
     """The minimum over each voxel's 3 × 3 neighbourhood of a padded (ny + 2, nx + 2) grid (inf
     on its border), flattened, plus one inf at the end (the `_off_grid` index)."""

@@ -161,11 +161,13 @@ class PerceptionPipeline:
         )
 
     def tracks_message(self, stamp_s: float) -> Tracks:
-        """The confirmed agent tracks in `local`, with the classes fusion gave them."""
+        """The confirmed agent tracks in `local`, with the classes fusion gave them, less
+        those coasting longer than `tracks_max_coast_s`."""
+        max_coast_s = self.settings.tracks_max_coast_s
         tracks: list[Track] = [
             state.to_message()
             for state in self.tracker.tracks()
-            if state.track_id in self._agent_tracks
+            if state.track_id in self._agent_tracks and state.coast_s <= max_coast_s
         ]
         return Tracks(stamp_s, tuple(tracks))
 

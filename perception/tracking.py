@@ -120,7 +120,7 @@ class TrackState:
         return self.covariance[:3, :3]
 
     def to_message(self) -> Track:
-        """This track as a `messages.Track` (which has no covariance, age or class scores)."""
+        """This track as a `messages.Track` (all but the hit count)."""
         return Track(
             track_id=self.track_id,
             position_m=self.position_m,
@@ -128,6 +128,10 @@ class TrackState:
             size_m=self.size_m,
             confidence_ratio=self.confidence_ratio,
             object_class=self.object_class,
+            covariance=self.covariance,
+            age_s=self.age_s,
+            coast_s=self.coast_s,
+            class_scores_ratio=self.class_scores_ratio,
         )
 
 

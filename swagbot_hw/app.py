@@ -18,7 +18,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from types import FrameType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from drivers.mavlink_link import GcsLink, LinkCallbacks, LinkSources
 from drivers.mavlink_vehicle import ArmRequest, Decision, ManualInput, SimpleVehicle
@@ -32,6 +32,7 @@ from swagbot_hw.autopilot import Autopilot
 from swagbot_hw.config import SwagbotConfig
 from swagbot_hw.messages import (
     Battery,
+    Detections,
     Mission,
     PointBatch,
     SafetyState,
@@ -44,7 +45,10 @@ from swagbot_hw.runtime.health import HealthRegistry, HealthSnapshot
 from swagbot_hw.runtime.sd_notify import SystemdNotifier
 from swagbot_hw.runtime.task_thread import TaskThread
 from swagbot_hw.runtime.topics import QueueTopic, Topic, TopicBus
-from swagbot_hw.tasks import TaskSpec, task_table
+from swagbot_hw.tasks import TaskSpec, detector_runs, perception_runs, task_table
+
+if TYPE_CHECKING:
+    from swagbot_hw.perception_task import DetectorTask, PerceptionTask
 
 log = logging.getLogger(__name__)
 
@@ -94,12 +98,15 @@ class Controller:
         self._last_summary = ""
         self.sources: dict[str, SourceRunner] = {}
         self.lidar_packets: QueueTopic[PointBatch] | None = None
+        self.lidar_rotations: QueueTopic[PointBatch] | None = None
         self._add_sources()
         self.failsafe = self._make_failsafe()
         self.vehicle = SimpleVehicle()
         self.mission = self.bus.declare("mission", Mission, None)
         self.manual_input = self.bus.declare("manual_input", ManualInput, None)
         self.autopilot = self._make_autopilot()
+        self.detector: DetectorTask | None = None
+        self.perception = self._make_perception()
         self.gcs = self._make_gcs()
         self.watchdog = Watchdog(self._watchdog_rules(), self.latch, self._announce)
         steps = {
@@ -112,6 +119,10 @@ class Controller:
         }
         if self.failsafe is not None:
             bodies["failsafe"] = self._failsafe_body
+        if self.perception is not None:
+            bodies["perception"] = self.perception.run
+        if self.detector is not None:
+            bodies["detector"] = self.detector.run
         if self.gcs is not None:
             steps["telemetry"] = self._telemetry_step
         self._closers: list[tuple[str, Callable[[], None]]] = []
@@ -125,7 +136,9 @@ class Controller:
         if config.camera.enabled:
             from drivers.camera import CameraFrame, build_camera
 
-            frames = self.bus.declare("camera_frames", CameraFrame, config.camera.frame_rate_hz)
+            frames = self.bus.declare(
+                "camera_frames", CameraFrame, config.camera.frame_rate_hz, queue=True
+            )
             self._add_source("camera", build_camera(config.camera, frames.publish, clock))
             self.health.add_topic(frames, critical=False)
         if config.gnss.enabled:
@@ -150,7 +163,7 @@ class Controller:
         lidar = self.config.lidar
         packet_rate_hz = 1508.0 if lidar.expected_return_mode == "dual" else 754.0
         packets = self.bus.declare("lidar_packets", PointBatch, packet_rate_hz, queue=True)
-        rotations = self.bus.declare("lidar_rotations", PointBatch, 10.0)
+        rotations = self.bus.declare("lidar_rotations", PointBatch, 10.0, queue=True)
         position = self.bus.declare("lidar_position", PositionPacket, None)
         source = open_lidar(
             lidar,
@@ -161,8 +174,9 @@ class Controller:
         )
         self._add_source("lidar", source)
         self.health.add_check("lidar", source.health, critical=False)
-        assert isinstance(packets, QueueTopic)
+        assert isinstance(packets, QueueTopic) and isinstance(rotations, QueueTopic)
         self.lidar_packets = packets
+        self.lidar_rotations = rotations
 
     def _add_wheel_can(self) -> None:
         from control.swerve import SwerveDrive
@@ -216,6 +230,39 @@ class Controller:
             self.swerve,
             self.wheel_status,
             self.clock,
+        )
+
+    def _make_perception(self) -> PerceptionTask | None:
+        """The perception task on the LiDAR's rotations (and the detector on the camera's
+        frames, when both run): `swagbot_hw/perception_task.py`."""
+        if not perception_runs(self.config) or self.lidar_rotations is None:
+            return None
+        from drivers.camera import CameraCalibration, CameraFrame
+        from perception.detection import detector_from_settings
+        from swagbot_hw.perception_task import DetectorTask, PerceptionTask
+
+        config = self.config
+        detections: QueueTopic[Detections] | None = None
+        calibration = None
+        if detector_runs(config):
+            frames = self.bus.get("camera_frames", CameraFrame)
+            rate_hz = min(config.camera.frame_rate_hz, config.perception.detection.max_rate_hz)
+            topic = self.bus.declare("detections", Detections, rate_hz, queue=True)
+            assert isinstance(frames, QueueTopic) and isinstance(topic, QueueTopic)
+            detections = topic
+            settings = config.perception.detection
+            self.detector = DetectorTask(
+                detector_from_settings(settings), frames, detections, settings.max_rate_hz
+            )
+            calibration = CameraCalibration.from_settings(config.camera)
+        return PerceptionTask(
+            config,
+            self.bus,
+            self.health,
+            self.lidar_rotations,
+            detections=detections,
+            calibration=calibration,
+            localised=self.autopilot is not None,
         )
 
     def _make_gcs(self) -> GcsLink | None:
@@ -299,13 +346,15 @@ class Controller:
         # safety tick.
         assert self.failsafe is not None
         queue = self._failsafe_queue
+        ground_model = self.perception.ground_model if self.perception is not None else None
         while not stop.is_set():
             batch = queue.get(0.05)
             if batch is None:
                 continue
             sent = self.wheel_cmd.latest()
             velocity = body_velocity_mps(sent) if sent is not None else (0.0, 0.0)
-            if self.failsafe.on_packet(batch, velocity, self.clock()).changed:
+            ground = ground_model.latest() if ground_model is not None else None
+            if self.failsafe.on_packet(batch, velocity, self.clock(), ground).changed:
                 self._gate_tick()
 
     def _imu_topics(self) -> Callable[[Any], None]:
@@ -484,6 +533,9 @@ class Controller:
             "failsafe": {
                 "packets": self.failsafe.packets,
                 "trips": self.failsafe.trips,
+                "ground_model_packets": self.failsafe.ground_model_packets,
+                "plane_packets": self.failsafe.plane_packets,
+                "stale_ground_models": self.failsafe.stale_ground_models,
                 "dropped_packets": queue.dropped,
                 "max_queue_depth": queue.max_depth,
             }
@@ -683,7 +735,15 @@ class Controller:
             "mavlink": {"link": self.gcs.counters()} if self.gcs is not None else {},
             **(self.autopilot.report() if self.autopilot is not None else {}),
             **({"can": self.wheel_can.counters()} if self.wheel_can is not None else {}),
+            **({"perception": self._perception_report(t0_s)} if self.perception else {}),
         }
+
+    def _perception_report(self, t0_s: float) -> dict[str, Any]:
+        assert self.perception is not None
+        section = self.perception.report(t0_s)
+        if self.detector is not None:
+            section["detector"] = self.detector.report()
+        return section
 
 
 def _no_position() -> None:

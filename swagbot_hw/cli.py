@@ -159,6 +159,11 @@ def _parser() -> argparse.ArgumentParser:
     mavlink_parser = commands.add_parser("mavlink", help=mavlink_tool.HELP)
     mavlink_tool.add_arguments(mavlink_parser)
 
+    from swagbot_hw import eval_tool
+
+    eval_parser = commands.add_parser("eval", help=eval_tool.HELP)
+    eval_tool.add_arguments(eval_parser)
+
     tasks = commands.add_parser("tasks", help="print the task table")
     _add_config_options(tasks, required=False)
     return parser
@@ -203,6 +208,10 @@ def _dispatch(args: argparse.Namespace) -> int:
         from swagbot_hw import mavlink_tool
 
         return int(mavlink_tool.run(args))
+    if args.command == "eval":
+        from swagbot_hw import eval_tool
+
+        return int(eval_tool.run(args))
     if args.command == "tasks":
         from swagbot_hw.tasks import format_task_table, task_table
 

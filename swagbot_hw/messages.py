@@ -138,7 +138,13 @@ class ObjectClass(enum.Enum):
 
 @dataclass(frozen=True)
 class Track:
-    """One tracked object in the `local` frame."""
+    """One tracked object in the `local` frame.
+
+    `covariance` is the 6×6 state covariance over (x, y, z, vx, vy, vz) (m², m²/s, m²/s²),
+    `age_s` the time since the track started, `coast_s` the time since a cluster last updated
+    it (0: this rotation), `class_scores_ratio` the belief per `perception.fusion`'s class
+    order (`perception.tracking.CLASS_ORDER`), empty where none is kept.
+    """
 
     track_id: int
     position_m: tuple[float, float, float]
@@ -146,6 +152,15 @@ class Track:
     size_m: tuple[float, float, float]
     confidence_ratio: float
     object_class: ObjectClass = ObjectClass.UNKNOWN
+    covariance: npt.NDArray[np.float64] = field(
+        default_factory=lambda: _frozen_array(np.eye(6), np.float64, (6, 6))
+    )
+    age_s: float = 0.0
+    coast_s: float = 0.0
+    class_scores_ratio: tuple[float, ...] = ()
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "covariance", _frozen_array(self.covariance, np.float64, (6, 6)))
 
 
 @dataclass(frozen=True)

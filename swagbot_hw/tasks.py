@@ -106,6 +106,33 @@ def task_table(config: SwagbotConfig) -> tuple[TaskSpec, ...]:
                 trigger="each LiDAR packet",
             )
         )
+    perception_tasks = []
+    if perception_runs(config):
+        perception_tasks.append(
+            TaskSpec(
+                "perception",
+                Priority.PERCEPTION,
+                None,
+                loops.perception.budget_ms,
+                False,
+                "ground → fail-safe's ground_model; clusters, fusion, tracks, static map → "
+                f"tracks, occupancy at {config.perception.tracks_rate_hz:g} Hz",
+                trigger="each LiDAR rotation",
+            )
+        )
+    if detector_runs(config):
+        perception_tasks.append(
+            TaskSpec(
+                "detector",
+                Priority.PERCEPTION,
+                None,
+                None,
+                False,
+                f"{config.perception.detection.backend} 2D detector on the newest frame → "
+                "detections",
+                trigger="each camera frame",
+            )
+        )
     return (
         *safety_tasks,
         _periodic(
@@ -130,6 +157,7 @@ def task_table(config: SwagbotConfig) -> tuple[TaskSpec, ...]:
             description="health snapshot, systemd WATCHDOG=1/STATUS, health changes to the log",
         ),
         *drivers,
+        *perception_tasks,
         *(
             [
                 _periodic(
@@ -143,6 +171,20 @@ def task_table(config: SwagbotConfig) -> tuple[TaskSpec, ...]:
             if config.mavlink.enabled
             else []
         ),
+    )
+
+
+def perception_runs(config: SwagbotConfig) -> bool:
+    """Whether this controller runs the perception task (it needs the LiDAR)."""
+    return config.lidar.enabled
+
+
+def detector_runs(config: SwagbotConfig) -> bool:
+    """Whether it runs the 2D detector (it needs perception, a camera and a backend)."""
+    return (
+        perception_runs(config)
+        and config.camera.enabled
+        and config.perception.detection.backend != "none"
     )
 
 

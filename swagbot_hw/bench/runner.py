@@ -148,6 +148,8 @@ def _controller_process(
     def on_built(controller: Controller) -> None:
         # Fault times count from ready; ready is a few ms after the hooks go in.
         ready_s[0] = time.monotonic()
+        if controller.perception is not None:
+            controller.perception.keep_samples = True  # for the report's evaluation
         for request in faults:
             apply_controller_fault(controller, request, ready_s[0])
 
@@ -282,6 +284,7 @@ def run_bench(config: SwagbotConfig, options: BenchOptions) -> int:
                 else:
                     report[key] = value
         _add_failsafe_latency(plant, report)
+        _add_perception_evaluation(plant, report, options.record_dir)
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
@@ -384,6 +387,31 @@ def _add_failsafe_latency(plant: Plant, report: dict[str, Any]) -> None:
         )
     for event in events:  # absolute monotonic times were only for the pairing
         event.pop("gate_stop_s", None)
+
+
+def _add_perception_evaluation(
+    plant: Plant, report: dict[str, Any], record_dir: Path | None
+) -> None:
+    """The paper's Table 1 from the controller's published tracks and the world's truth
+    (`docs/perception-evaluation.md`); with `--record`, both series as JSON lines too."""
+    section = report.get("perception")
+    world = plant.world.get("world")
+    if not isinstance(section, dict):
+        return
+    detections = section.pop("detection_samples", [])
+    if world is None or world.crowd is None:
+        return
+    from perception.evaluation import evaluate_perception, frames_to_jsonl, samples_from_report
+
+    section["samples"] = {"truth": [list(s) for s in world.truth_samples], "detections": detections}
+    samples = samples_from_report(report)
+    section.update(evaluate_perception(samples.truth, samples.detections).as_report())
+    if record_dir is not None:
+        for name, frames in (
+            ("perception_truth", samples.truth),
+            ("perception_detections", samples.detections),
+        ):
+            (record_dir / f"{name}.jsonl").write_text(frames_to_jsonl(frames), encoding="utf-8")
 
 
 def _plant_fault(plant: Plant, request: FaultRequest) -> Callable[[], None]:

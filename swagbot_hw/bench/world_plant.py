@@ -39,6 +39,9 @@ log = logging.getLogger(__name__)
 #: Height of the agents' cylinders (m): people and cattle stand about this tall.
 AGENT_HEIGHT_M = 1.7
 
+#: The perception evaluation's ground truth is sampled at 2 Hz, as the paper labelled (§4.2).
+TRUTH_PERIOD_S = 0.5
+
 
 class WorldPlant:
     """Terrain + crowd + the LiDAR's caster (an `Emulator` of the plant)."""
@@ -84,6 +87,9 @@ class WorldPlant:
         self.trial: TrialRecorder | None = None
         self.reached: list[float] = []  # bench time each waypoint was reached, in order
         self._moving_since_s: float | None = None
+        #: (bench time, agents' (x, y) in the robot's true base frame) every TRUTH_PERIOD_S.
+        self.truth_samples: list[tuple[float, list[list[float]]]] = []
+        self._next_truth_s = 0.0
 
     def set_mission(self, waypoints_m: npt.ArrayLike, acceptance_m: float) -> None:
         """The mission's waypoints (local, m): the report counts those the true pose reached
@@ -186,9 +192,27 @@ class WorldPlant:
         self.min_agent_distance_m = min(
             self.min_agent_distance_m, float(np.min(centre_m)) - self.robot_radius_m
         )
+        self._sample_truth(rows, x, y, yaw)
         touching = centre_m < rows[:, 2] + self.robot_radius_m
         self.collisions += int(np.count_nonzero(touching & ~self._touching))
         self._touching = touching
+
+    def _sample_truth(
+        self, rows: npt.NDArray[np.float64], x_m: float, y_m: float, yaw_rad: float
+    ) -> None:
+        """Every TRUTH_PERIOD_S of bench time: where the agents are, seen from the robot."""
+        if not math.isfinite(self.plant.t0_s):
+            return
+        now_s = self.plant.elapsed_s()
+        if now_s < self._next_truth_s:
+            return
+        self._next_truth_s = max(self._next_truth_s + TRUTH_PERIOD_S, now_s)
+        c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+        dx, dy = rows[:, 0] - x_m, rows[:, 1] - y_m
+        base = np.column_stack((c * dx + s * dy, -s * dx + c * dy))
+        self.truth_samples.append(
+            (round(now_s, 4), [[round(float(u), 3), round(float(v), 3)] for u, v in base])
+        )
 
     def _mission_step(
         self,

@@ -388,6 +388,15 @@ class DetectionSettings(Section):
     max_detections_count: int = setting(
         50, "Most detections reported per frame (the highest-scoring ones).", ge=1, le=1000
     )
+    max_rate_hz: float = setting(
+        5.0,
+        "The detector thread detects on at most this many frames a second (the newest "
+        "frame each time; the others are skipped and counted): it bounds the detector's "
+        "share of the CPU. The paper's pipeline ran at 5 Hz.",
+        gt=0.0,
+        le=500.0,
+        paper="§4.2",
+    )
     hog_win_stride_px: int = setting(
         8, "hog: step of the 64 × 128 detection window (smaller: slower, denser).", ge=1, le=64
     )
@@ -573,3 +582,25 @@ class PerceptionSettings(Section):
     tracking: TrackingSettings = setting(TrackingSettings(), "Tracking.")
     detection: DetectionSettings = setting(DetectionSettings(), "2D detection.")
     fusion: FusionSettings = setting(FusionSettings(), "3D–2D fusion.")
+    tracks_rate_hz: float = setting(
+        5.0,
+        "Rate the `tracks` and `occupancy` topics are published at (every rotation is still "
+        "processed; DESIGN: output 5 Hz). At most the LiDAR's rotation rate.",
+        gt=0.0,
+        le=20.0,
+    )
+    tracks_max_coast_s: float = setting(
+        0.5,
+        "Tracks no cluster updated for longer than this are kept (an agent behind another "
+        "keeps its ID when it reappears) but left out of the `tracks` topic: a constant-"
+        "velocity guess drifts metres within a second of an agent turning.",
+        ge=0.0,
+        le=10.0,
+    )
+    pose_max_age_s: float = setting(
+        0.2,
+        "A rotation is tracked and mapped only with a pose this close to its stamp; without "
+        "one only the ground model is published (counted as rotations_without_pose).",
+        gt=0.0,
+        le=5.0,
+    )

@@ -119,6 +119,22 @@ class FailsafeSettings(Section):
         gt=0.0,
         le=20.0,
     )
+    ground_model_max_age_s: float = setting(
+        0.3,
+        "Use the perception ground model of the last rotation to remove ground while it is at "
+        "most this old (a rotation takes 0.1 s, perception up to 0.1 s, the next model follows "
+        "0.1 s later); older or absent, the ground plane alone decides. 0 turns the model off.",
+        ge=0.0,
+        le=2.0,
+    )
+    ground_model_max_rise_m: float = setting(
+        0.6,
+        "Points higher than this above the ground plane are never dropped as ground by the "
+        "model, whatever it says (a wrong model cannot hide a standing person; a 6° slope "
+        "rises 0.47 m at 4.5 m).",
+        gt=0.0,
+        le=3.0,
+    )
     obstructed_arc_deg: float = setting(
         140.0,
         "Returns at bearings beyond ±this from the LiDAR's forward direction hit the "
@@ -142,16 +158,32 @@ class FailsafeSettings(Section):
     )
 
     def cross_check(self, path: str) -> list[ConfigProblem]:
+        problems: list[ConfigProblem] = []
         if self.max_height_m <= self.ground_clearance_m:
-            return [
+            problems.append(
                 ConfigProblem(
                     f"{path}.max_height_m",
                     f"{self.max_height_m:g}",
                     "not above ground_clearance_m: no point could ever stop the robot",
                     f"max_height_m > ground_clearance_m = {self.ground_clearance_m:g}",
                 )
-            ]
-        return []
+            )
+        if (
+            self.ground_model_max_age_s > 0
+            and self.ground_model_max_rise_m <= self.ground_clearance_m
+        ):
+            # Safe, but the model could never drop a point: the robot still stops on every
+            # hill while the config says the model is on. Off is spelled max age 0.
+            problems.append(
+                ConfigProblem(
+                    f"{path}.ground_model_max_rise_m",
+                    f"{self.ground_model_max_rise_m:g}",
+                    "not above ground_clearance_m: the ground model could never drop a point "
+                    "(to turn it off, set ground_model_max_age_s = 0)",
+                    f"ground_model_max_rise_m > ground_clearance_m = {self.ground_clearance_m:g}",
+                )
+            )
+        return problems
 
 
 class WatchdogSettings(Section):
