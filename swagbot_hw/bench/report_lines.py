@@ -41,6 +41,16 @@ def outcome_lines(report: dict[str, Any]) -> list[str]:
             f"  fail-safe: {failsafe['trips']} trips over {failsafe['packets']} LiDAR packets"
             + (f", stopped {stopped:.1f} s in AUTO" if stopped is not None else "")
         )
+    perception = report.get("perception")
+    if perception and "recall" in perception:
+        total = perception.get("stage_ms", {}).get("total", {})
+        recall = _figure(perception["recall"]["front"]["0-4"], ".2f")
+        precision = _figure(perception["precision"]["front"]["0-4"], ".2f")
+        lines.append(
+            f"  perception: front 0-4 m recall {recall}, precision {precision}; "
+            f"{perception['rotations']} rotations, {_figure(total.get('p50'), '.1f')} ms "
+            "median (swagbot eval perception REPORT: the whole table)"
+        )
     return lines
 
 

@@ -5,6 +5,7 @@ injected on the way end in named stops or fallbacks, and the mission still compl
 from __future__ import annotations
 
 import json
+import subprocess
 from pathlib import Path
 from typing import Any
 
@@ -188,6 +189,27 @@ def test_crowd_scenario_the_lidar_sees_the_crowd_and_the_failsafe_keeps_people_c
     # run would not be a test of the fail-safe any more.
     assert report["topics"]["lidar_packets"]["rate_hz"] > 300.0
     assert report["safety"]["failsafe"]["dropped_packets"] == 0
+    # Perception ran on every rotation and its tracks were scored against the world's truth
+    # (the bar, 0.95, is held by tests/perception/test_crowd_evaluation.py without
+    # the machine's load; here the real-time run must come close).
+    perception = report["perception"]
+    assert perception["rotations"] > 100 and perception["tracks_published"] > 50
+    assert perception["dropped_rotations"] <= 0.1 * perception["rotations"]
+    assert report["safety"]["failsafe"]["ground_model_packets"] > 0
+    counts = perception["counts"]
+    if counts["truth"]["front"]["0-4"] >= 20:
+        assert perception["recall"]["front"]["0-4"] >= 0.9
+    if counts["detections"]["front"]["0-4"] >= 20:
+        assert perception["precision"]["front"]["0-4"] >= 0.9
+    # The report is its own evaluation input: the command prints the same table.
+    result = subprocess.run(
+        [*swagbot_cmd, "eval", "perception", str(tmp_path / "r.json")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert result.returncode == 0, result.stderr
+    assert "| front |" in result.stdout
 
 
 def test_mission_on_pasture_reaches_its_first_waypoint_and_the_plant_keeps_up(
@@ -239,3 +261,7 @@ def test_mission_with_a_crowd_starts_clear_and_never_touches_anyone(
     assert report["mavlink"]["gcs"]["answers"]["start"] == "MAV_RESULT_ACCEPTED"
     # The camera shows the same world, rendered from the true pose (10 Hz when quiet).
     assert report["world"]["camera_frames_rendered"] > 75
+    # ... and the detector found people in it, paired with LiDAR rotations for fusion.
+    perception = report["perception"]
+    assert perception["detector"]["frames"] > 20
+    assert perception["fused_rotations"] > 20
