@@ -8,7 +8,11 @@ tracking, static map, and the total (goal: ground + clustering + tracking ≤ 30
 the configured detector on the bench camera's rendered frame (640 × 512, the same people),
 at the configured and at half resolution.
 
+`--enclosed` adds a 5 m wall all round at 25 m: every ray returns (28,800 points, a full
+rotation, the issue's figure); on open pasture the upper lasers see sky (≈ 16k points).
+
     .venv/bin/python benchmarks/perception_pipeline.py [--rotations 30] [--agents 40] [--seed 0]
+        [--enclosed]
 """
 
 from __future__ import annotations
@@ -32,7 +36,7 @@ from swagbot_hw.messages import PointBatch, Pose
 from swagbot_hw.sim.camera_render import render
 from swagbot_hw.sim.raycast import Pose as WorldPose
 from swagbot_hw.sim.raycast import WorldCaster
-from swagbot_hw.sim.terrain import PastureSpec, TerrainMap, generate_pasture
+from swagbot_hw.sim.terrain import Fence, PastureSpec, TerrainMap, generate_pasture
 
 STAGES = ("ground", "clustering", "fusion", "tracking", "static_map", "total")
 
@@ -46,6 +50,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rotations", type=int, default=30, help="rotations to time")
     parser.add_argument("--agents", type=int, default=40, help="people around the robot")
     parser.add_argument("--seed", type=int, default=0, help="pasture and crowd seed")
+    parser.add_argument(
+        "--enclosed", action="store_true", help="a wall all round at 25 m: every ray returns"
+    )
     args = parser.parse_args(argv)
     config = load_config(default_config("bench.toml"))
     extrinsic = config.lidar.extrinsic
@@ -66,13 +73,17 @@ def main(argv: list[str] | None = None) -> int:
         ]
     )
     velocity = rng.normal(0.0, 0.8, (args.agents, 2))
+    fences: tuple[Fence, ...] = ()
+    if args.enclosed:
+        corners = [(25.0 * np.cos(a), 25.0 * np.sin(a)) for a in np.linspace(0, 2 * np.pi, 65)]
+        fences = (Fence(tuple((float(x), float(y)) for x, y in corners), height_m=5.0),)
     pipeline = PerceptionPipeline(config.perception, (mount.x_m, mount.y_m, mount.z_m))
     times: dict[str, list[float]] = {stage: [] for stage in STAGES}
     points_counts: list[int] = []
     clusters_counts: list[int] = []
     for index in range(args.rotations + 3):
         people[:, :2] += velocity * 0.1
-        caster = WorldCaster(TerrainMap(heightmap), pose=world_pose, agents=people)
+        caster = WorldCaster(TerrainMap(heightmap, fences=fences), pose=world_pose, agents=people)
         model = Vlp16DeviceModel(caster, extrinsic=mount)
         payloads: list[bytes] = []
         for _ in range(19):  # 76 packets: one rotation

@@ -134,7 +134,13 @@ class Controller:
         """One driver source per enabled device, each publishing to its topic."""
         config, clock = self.config, self.clock
         if config.camera.enabled:
+            import cv2
+
             from drivers.camera import CameraFrame, build_camera
+
+            # OpenCV's parallel_for would spread each frame's conversion and detection over
+            # every core, beside the control loops' threads (docs/perception.md).
+            cv2.setNumThreads(config.perception.detection.threads_count)
 
             frames = self.bus.declare(
                 "camera_frames", CameraFrame, config.camera.frame_rate_hz, queue=True

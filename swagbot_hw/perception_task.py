@@ -135,6 +135,10 @@ class PerceptionTask:
         )
         self.robot_radius_m = config.robot.body_radius_m
         self.budget_s = config.loops.perception.budget_ms / 1e3
+        # Rotations sooner than the perception rate allows give the fail-safe its ground
+        # model only (5 % early still counts: 10 Hz rotations at 5 Hz keep every other one).
+        self._min_period_s = 0.95 / config.loops.perception.rate_hz
+        self._last_full_s = -math.inf
         self._rotations = rotations.subscribe("perception", maxlen=2)
         self._detections = (
             detections.subscribe("perception", maxlen=_DETECTIONS_KEPT)
@@ -153,6 +157,7 @@ class PerceptionTask:
         self.stage_times = {stage: RollingStats(4096) for stage in STAGES}
         self.rotations = 0
         self.without_pose = 0
+        self.ground_only = 0
         self.budget_overruns = 0
         #: Set by the bench: keep the published tracks (base frame) for its evaluation.
         self.keep_samples = False
@@ -173,11 +178,16 @@ class PerceptionTask:
         started = time.perf_counter()
         self.rotations += 1
         pose = self._pose_for(rotation.stamp_s)
-        if pose is None:
-            self.without_pose += 1
+        due = rotation.stamp_s - self._last_full_s >= self._min_period_s
+        if pose is None or not due:
+            if pose is None:
+                self.without_pose += 1
+            else:
+                self.ground_only += 1
             ground = segment_ground(xyz_of(rotation), self.settings.ground)
             self.ground_model.publish(StampedGroundModel(rotation.stamp_s, ground.model))
             return None
+        self._last_full_s = rotation.stamp_s
         output = self.pipeline.process(rotation, pose, self._detections_for(rotation.stamp_s))
         self.ground_model.publish(StampedGroundModel(rotation.stamp_s, output.ground.model))
         for stage in STAGES:
@@ -233,6 +243,7 @@ class PerceptionTask:
             "rotations": self.rotations,
             "dropped_rotations": self._rotations.dropped,
             "rotations_without_pose": self.without_pose,
+            "ground_only_rotations": self.ground_only,
             "fused_rotations": self.pipeline.fused_rotations,
             "budget_overruns": self.budget_overruns,
             "tracks_published": self.tracks.count,

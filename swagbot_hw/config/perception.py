@@ -388,6 +388,14 @@ class DetectionSettings(Section):
     max_detections_count: int = setting(
         50, "Most detections reported per frame (the highest-scoring ones).", ge=1, le=1000
     )
+    threads_count: int = setting(
+        1,
+        "OpenCV worker threads (cv2.setNumThreads, process-wide): 1 keeps the detector and "
+        "the camera's conversions on their own thread, off the cores the control loops need; "
+        "0 lets OpenCV use every core.",
+        ge=0,
+        le=64,
+    )
     max_rate_hz: float = setting(
         5.0,
         "The detector thread detects on at most this many frames a second (the newest "

@@ -52,7 +52,8 @@ class LoopsSettings(Section):
     )
     perception: LoopSettings = setting(
         LoopSettings(rate_hz=10.0, budget_ms=100.0),
-        "Perception thread: one frame per LiDAR rotation (10 Hz).",
+        "Perception thread: at most this many rotations a second go through the whole "
+        "pipeline (10 Hz: every one); the others give the fail-safe its ground model only.",
     )
     local_planner: LoopSettings = setting(
         LoopSettings(rate_hz=5.0, budget_ms=200.0),

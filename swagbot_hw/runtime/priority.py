@@ -81,7 +81,10 @@ _POLICIES: dict[Priority, ThreadPolicy] = {
     Priority.CONTROL: ThreadPolicy(fifo_priority=70, nice=-10),
     Priority.DRIVERS: ThreadPolicy(fifo_priority=60, nice=-5),
     Priority.SUPERVISOR: ThreadPolicy(fifo_priority=None, nice=0),
-    Priority.PERCEPTION: ThreadPolicy(fifo_priority=None, nice=0),
+    # SCHED_FIFO, low: a perception thread holds the GIL for most of its 15–60 ms a rotation,
+    # and one that another process preempts while holding it stalls the FIFO control loop
+    # behind it (no priority inheritance for the GIL). Measured: BENCHMARKS.md, perception.
+    Priority.PERCEPTION: ThreadPolicy(fifo_priority=10, nice=0),
     Priority.TELEMETRY: ThreadPolicy(fifo_priority=None, nice=5),
     Priority.PLANNER: ThreadPolicy(fifo_priority=None, nice=5),
     Priority.LONG_TERM: ThreadPolicy(fifo_priority=None, nice=10),

@@ -102,6 +102,9 @@ def test_tracks_at_5_hz_in_local_and_the_samples_in_base(rotations: list[PointBa
         assert np.min(np.hypot(PEOPLE[:, 0] - x, PEOPLE[:, 1] - y)) < 0.4
     report = task.report(10.0)
     assert report["rotations"] == 10 and report["tracks_published"] == 5
+    # config/bench.toml runs the whole pipeline at 5 Hz: the other rotations, ground only.
+    assert CONFIG.loops.perception.rate_hz == 5.0
+    assert report["ground_only_rotations"] == 5 and task.pipeline.rotations == 5
     assert report["detection_samples"][-1][0] == pytest.approx(last.stamp_s - 10.0)
     assert report["stage_ms"]["total"]["p50"] > 0
 

@@ -25,7 +25,7 @@ SPEC = {
     Priority.CONTROL: (70, -10),
     Priority.DRIVERS: (60, -5),
     Priority.SUPERVISOR: (None, 0),
-    Priority.PERCEPTION: (None, 0),
+    Priority.PERCEPTION: (10, 0),
     Priority.TELEMETRY: (None, 5),
     Priority.PLANNER: (None, 5),
     Priority.LONG_TERM: (None, 10),
@@ -85,7 +85,7 @@ def test_describe_levels_lists_every_level_highest_first() -> None:
     assert [name for name, _ in levels] == [level.name for level in Priority]
     assert levels[0] == ("SAFETY", "SCHED_FIFO 80 / nice -15")
     assert Priority.TELEMETRY.describe() == "nice 5"
-    assert dict(levels)["PERCEPTION"] == "nice 0"
+    assert dict(levels)["PERCEPTION"] == "SCHED_FIFO 10 / nice 0"
     assert dict(levels)["LONG_TERM"] == "nice 10"
 
 
