@@ -42,6 +42,71 @@ class RoadmapSettings(Section):
         lt=90.0,
         paper="§4.3",
     )
+    samples_per_100_m2: float = setting(
+        600.0,
+        "Roadmap nodes sampled per 100 m² where the robot can stand: denser gives shorter, "
+        "cheaper paths and better connectivity, but a slower build and slower queries.",
+        gt=0.0,
+        le=5000.0,
+    )
+    samples_count: int = setting(
+        0,
+        "Exact number of roadmap nodes to sample; 0 uses samples_per_100_m2.",
+        ge=0,
+        le=10_000_000,
+    )
+    max_sample_attempts_ratio: float = setting(
+        20.0,
+        "Rejection sampling gives up after this many draws per node wanted.",
+        ge=1.0,
+        le=1000.0,
+    )
+    goal_headings_count: int = setting(
+        8,
+        "Nodes per goal, at evenly spaced headings (the robot stops and can turn at a goal).",
+        ge=1,
+        le=64,
+    )
+    edge_step_m: float = setting(
+        0.5,
+        "Edges are checked for stability and collision at samples this far apart.",
+        gt=0.0,
+        le=5.0,
+    )
+    max_edge_turn_deg: float = setting(
+        180.0,
+        "An edge turns the robot by at most this much; larger turns are chains of edges.",
+        gt=0.0,
+        le=180.0,
+    )
+    max_tilt_deg: float = setting(
+        15.0,
+        "Steepest tilt of the robot on the terrain a node or edge sample may have.",
+        gt=0.0,
+        lt=60.0,
+    )
+    max_contact_residual_m: float = setting(
+        0.1,
+        "Largest distance of a wheel's ground from the fitted plane (or a ridge above it "
+        "under the body) a node or edge sample may have.",
+        ge=0.0,
+        le=1.0,
+    )
+    clearance_m: float = setting(
+        0.2,
+        "Extra distance kept between the body circle and obstacles or no-go areas.",
+        ge=0.0,
+        le=5.0,
+    )
+    planning_speed_mps: float = setting(
+        1.0,
+        "Speed the edge time and energy costs are computed at.",
+        gt=0.0,
+        le=5.0,
+    )
+    seed: int = setting(
+        0, "Random seed of the roadmap's sampling when none is given.", ge=0, le=2**32 - 1
+    )
 
 
 class LongTermSettings(Section):
