@@ -164,6 +164,17 @@ def _parser() -> argparse.ArgumentParser:
     eval_parser = commands.add_parser("eval", help=eval_tool.HELP)
     eval_tool.add_arguments(eval_parser)
 
+    from swagbot_hw import plan_tool
+
+    plan_parser = commands.add_parser(
+        "plan",
+        help=plan_tool.HELP,
+        description="Plan a mission on a terrain file: the energy-optimal (or shortest) tour "
+        "through its waypoints and the curvature-limited path (docs/planning.md).",
+    )
+    plan_tool.add_arguments(plan_parser)
+    _add_config_options(plan_parser, required=False, default=str(default_config("robot.toml")))
+
     tasks = commands.add_parser("tasks", help="print the task table")
     _add_config_options(tasks, required=False)
     return parser
@@ -212,6 +223,10 @@ def _dispatch(args: argparse.Namespace) -> int:
         from swagbot_hw import eval_tool
 
         return int(eval_tool.run(args))
+    if args.command == "plan":
+        from swagbot_hw import plan_tool
+
+        return int(plan_tool.run(args, load_config(args.config, args.sets)))
     if args.command == "tasks":
         from swagbot_hw.tasks import format_task_table, task_table
 

@@ -110,7 +110,8 @@ class RoadmapSettings(Section):
 
 
 class LongTermSettings(Section):
-    """The long-term planner's online output."""
+    """The long-term planner (`planning/long_term.py`, `docs/planning.md`): tour, energy
+    estimate against the battery, and its online output."""
 
     local_goal_ahead_m: float = setting(
         10.0,
@@ -118,6 +119,32 @@ class LongTermSettings(Section):
         gt=0.0,
         le=100.0,
         paper="§4.3",
+    )
+    reorder_goals: bool = setting(
+        True,
+        "Visit a mission's waypoints in the order of least energy (ATSP); false keeps the "
+        "uploaded order (a mission or `swagbot plan --keep-order` may ask for it too).",
+    )
+    battery_reserve_ratio: float = setting(
+        0.2,
+        "Share of robot.battery_capacity_wh a mission must leave unused: one whose estimated "
+        "energy exceeds capacity × (state of charge − reserve) is refused before it starts.",
+        ge=0.0,
+        lt=1.0,
+    )
+    recover_descent_energy: bool = setting(
+        False,
+        "Plan with the paper's power model as is downhill, where its motion term goes "
+        "negative (energy recovered); false floors it at 0 W. With recovery, a path's energy "
+        "depends only on its plan length and net climb, so hills are never avoided, and "
+        "descents steeper than about 10° give negative edge costs that the planner refuses.",
+    )
+    tour_time_limit_s: float = setting(
+        1.0,
+        "Time OR-Tools' guided local search runs on a tour of more than 16 places (the start, "
+        "the waypoints and a return to the start); fewer are solved exactly in milliseconds.",
+        gt=0.0,
+        le=60.0,
     )
 
 
