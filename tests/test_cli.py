@@ -37,6 +37,8 @@ def test_version(swagbot_cmd: list[str]) -> None:
         ["config", "show"],
         ["config", "doc"],
         ["tasks"],
+        ["eval", "perception"],
+        ["plan"],
     ],
 )
 def test_help_everywhere(swagbot_cmd: list[str], command: list[str]) -> None:
