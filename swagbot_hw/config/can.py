@@ -22,7 +22,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import StringConstraints, model_validator
 
-from swagbot_hw.config.fields import Section, setting
+from swagbot_hw.config.fields import Section, merged_tables, setting
 from swagbot_hw.errors import ConfigProblem
 
 #: `virtual[:NAME]` python-can's in-process bus (the devices run elsewhere in this process);
@@ -224,16 +224,6 @@ _MODULE_DEFAULTS: dict[str, ModuleSettings] = {
 }
 
 
-def _merged(default: dict[str, Any], given: dict[str, Any]) -> dict[str, Any]:
-    merged = dict(default)
-    for key, value in given.items():
-        if isinstance(value, dict) and isinstance(merged.get(key), dict):
-            merged[key] = _merged(merged[key], value)
-        else:
-            merged[key] = value
-    return merged
-
-
 class ModulesSettings(Section):
     """The four modules, in `MODULE_NAMES` order (FL, FR, RL, RR)."""
 
@@ -253,7 +243,7 @@ class ModulesSettings(Section):
         for name, default in _MODULE_DEFAULTS.items():
             value = layered.get(name)
             if isinstance(value, dict):
-                layered[name] = _merged(default.model_dump(mode="python"), value)
+                layered[name] = merged_tables(default.model_dump(mode="python"), value)
         return layered
 
     def ordered(self) -> tuple[ModuleSettings, ModuleSettings, ModuleSettings, ModuleSettings]:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-from pydantic import BaseModel, ConfigDict, Field, StrictFloat, StrictInt
+from pydantic import BaseModel, ConfigDict, Field, StrictFloat, StrictInt, model_validator
 
 #: Name endings that carry a unit (or say that a number is dimensionless). Every numeric
 #: setting ends in one of them; `tests/config/test_fields.py` enforces it.
@@ -57,9 +57,38 @@ UNITLESS_NAMES: tuple[str, ...] = (
 
 
 class Section(BaseModel):
-    """Base of every config section: strict types, unknown keys are errors, frozen."""
+    """Base of every config section: strict types, unknown keys are errors, frozen.
+
+    A table that gives only some keys of a sub-section keeps the other keys of that field's
+    own default, not of the sub-section class: `[loops.perception]` with only `rate_hz` keeps
+    perception's 100 ms budget (not LoopSettings' generic 5 ms), and
+    `[perception.fusion.person]` with only `max_height_m` keeps the person's other gates.
+    """
 
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True, validate_default=True)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _layer_over_field_defaults(cls, data: Any) -> Any:
+        if not isinstance(data, dict):
+            return data
+        layered = dict(data)
+        for name, field in cls.model_fields.items():
+            value = layered.get(name)
+            if isinstance(value, dict) and isinstance(field.default, Section):
+                layered[name] = merged_tables(field.default.model_dump(mode="python"), value)
+        return layered
+
+
+def merged_tables(default: dict[str, Any], given: dict[str, Any]) -> dict[str, Any]:
+    """`given` over `default`, table by table (nested dicts merge, anything else replaces)."""
+    merged = dict(default)
+    for key, value in given.items():
+        if isinstance(value, dict) and isinstance(merged.get(key), dict):
+            merged[key] = merged_tables(merged[key], value)
+        else:
+            merged[key] = value
+    return merged
 
 
 #: A list of floats in TOML (TOML arrays arrive as lists; tuples keep the config frozen).
