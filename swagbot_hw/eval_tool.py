@@ -15,9 +15,9 @@ import argparse
 import json
 import math
 from pathlib import Path
-from typing import Any
 
 from swagbot_hw.errors import UsageError
+from swagbot_hw.json_files import one_line, read_json_file
 
 HELP = "offline evaluations: perception recall and precision (paper Table 1)"
 
@@ -89,33 +89,12 @@ def _perception(
         if path.is_dir():
             samples = samples_from_recording(path)
         else:
-            samples = samples_from_report(_read_json(path), source=str(path))
+            samples = samples_from_report(read_json_file(path), source=str(path))
     except ValueError as error:
-        raise UsageError(_one_line(str(error))) from error
+        raise UsageError(one_line(str(error))) from error
     evaluation = evaluate_perception(samples.truth, samples.detections, settings)
     if as_json:
         print(json.dumps(evaluation.as_report(), indent=2))
     else:
         print(format_table(evaluation))
     return 0
-
-
-def _read_json(path: Path) -> Any:
-    """The JSON content of a report file; ValueError naming the path otherwise."""
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError as error:
-        raise ValueError(f"{path}: no such file or directory") from error
-    except (OSError, UnicodeDecodeError) as error:
-        reason = getattr(error, "strerror", None) or str(error)
-        raise ValueError(f"{path}: cannot be read ({reason})") from error
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError as error:
-        raise ValueError(
-            f"{path}: not JSON ({error.msg} at line {error.lineno} column {error.colno})"
-        ) from error
-
-
-def _one_line(text: str) -> str:
-    return " ".join(text.split())

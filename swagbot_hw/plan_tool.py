@@ -28,6 +28,7 @@ import numpy as np
 import numpy.typing as npt
 
 from swagbot_hw.errors import UsageError
+from swagbot_hw.json_files import one_line, read_json_file
 
 if TYPE_CHECKING:
     from planning.long_term import BatteryCheck, End, Plan
@@ -174,7 +175,7 @@ def run(args: argparse.Namespace, config: SwagbotConfig) -> int:
     except (GoalPlacementError, TourInfeasible) as error:
         raise UsageError(_named(mission_path, error)) from error
     except StartPlacementError as error:
-        raise UsageError(f"--start: {_one_line(str(error))}") from error
+        raise UsageError(f"--start: {one_line(str(error))}") from error
     except RoadmapError as error:
         raise UsageError(_named(args.roadmap or terrain_path, error)) from error
 
@@ -258,7 +259,7 @@ def load_obstacles(path: Path) -> dict[str, tuple[Any, ...]]:
     """
     from swagbot_hw.sim.terrain import BoxObstacle, CylinderObstacle, Fence, NoGoArea
 
-    data = _read_json(path)
+    data = read_json_file(path)
     if not isinstance(data, dict) or data.get("format") != OBSTACLES_FORMAT:
         raise UsageError(f'{path}: not an obstacles file ("format": "{OBSTACLES_FORMAT}")')
     kinds: dict[str, Any] = {
@@ -305,7 +306,7 @@ def load_obstacles(path: Path) -> dict[str, tuple[Any, ...]]:
                             raise ValueError(f"{name} is not finite")
                 built.append(kind(**fields))
             except (TypeError, ValueError) as error:
-                raise UsageError(f"{path}: {key}[{number}]: {_one_line(str(error))}") from error
+                raise UsageError(f"{path}: {key}[{number}]: {one_line(str(error))}") from error
         result[key] = tuple(built)
     return result
 
@@ -320,7 +321,7 @@ def load_mission(path: Path, config: SwagbotConfig) -> MissionWaypoints:
     """
     from drivers.mavlink_mission import FILE_FORMAT, plan_from_json
 
-    data = _read_json(path)
+    data = read_json_file(path)
     kind = data.get("format") if isinstance(data, dict) else None
     if kind == FILE_FORMAT:
         localisation = config.control.localisation
@@ -427,29 +428,9 @@ def _terrain_map(heightmap: Heightmap, obstacles: dict[str, tuple[Any, ...]]) ->
     )
 
 
-def _read_json(path: Path) -> Any:
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError as error:
-        raise UsageError(f"{path}: no such file") from error
-    except (OSError, UnicodeDecodeError) as error:
-        reason = getattr(error, "strerror", None) or str(error)
-        raise UsageError(f"{path}: cannot be read ({reason})") from error
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError as error:
-        raise UsageError(
-            f"{path}: not JSON ({error.msg} at line {error.lineno} column {error.colno})"
-        ) from error
-
-
-def _one_line(text: str) -> str:
-    return " ".join(text.replace("\n", "; ").split())
-
-
 def _named(path: str | Path, error: BaseException) -> str:
     """`PATH: problem` on one line, without naming the path twice."""
-    text = _one_line(str(error))
+    text = one_line(str(error))
     if isinstance(error, OSError) and error.strerror:
         text = error.strerror
     prefix = str(path)
