@@ -344,12 +344,21 @@ class SimpleVehicle:
     The link has checked the requirements before it asks; this class adds the rules that
     belong to the state itself: disarming returns to HOLD, a new mission stops an active one
     (HOLD, progress reset: a mission never resumes without a new start command).
+
+    The mission is flown in its *sequence*: the uploaded order, or the order the long-term
+    planner chose (`set_sequence`). AUTO begins at the sequence's first item, and so does a
+    start at item 0 (a GCS's "start mission"); a start at item N > 0 (MAV_CMD_MISSION_START,
+    MISSION_SET_CURRENT) continues from N in the sequence, so the items before N in the
+    sequence are skipped, as ArduPilot skips those before N. A sequence that arrives after
+    AUTO began but before any waypoint was reached moves a start at item 0 to its first item.
     """
 
     def __init__(self, on_change: Callable[[VehicleStatus], None] | None = None) -> None:
         self._lock = threading.Lock()
         self._status = VehicleStatus()
         self._waypoints = 0
+        self._sequence: tuple[int, ...] = ()
+        self._begun = False  # a waypoint of this mission was reached
         self._on_change = on_change
 
     def status(self) -> VehicleStatus:
@@ -371,10 +380,12 @@ class SimpleVehicle:
         current = status.current_waypoint
         complete = status.mission_complete
         if request.mode is Mode.AUTO:
+            sequence = self.sequence()
+            first = sequence[0] if sequence else 0
             if request.start_waypoint is not None:
-                current, complete = request.start_waypoint, False
+                current, complete = request.start_waypoint or first, False
             elif current is None or complete:
-                current, complete = 0, False
+                current, complete = first, False
         self._set(
             replace(status, mode=request.mode, current_waypoint=current, mission_complete=complete)
         )
@@ -395,16 +406,42 @@ class SimpleVehicle:
         mode = Mode.HOLD if status.mode in (Mode.AUTO, Mode.RETURN) else status.mode
         with self._lock:
             self._waypoints = len(mission.waypoints)
+            self._sequence = ()
+            self._begun = False
         self._set(replace(status, mode=mode, current_waypoint=None, mission_complete=False))
 
-    def waypoint_reached(self, index: int) -> None:
-        """The controller reached waypoint `index`: head for the next one, or finish in HOLD."""
-        status = self.status()
+    def sequence(self) -> tuple[int, ...]:
+        """The order the mission's items are flown in."""
         with self._lock:
-            count = self._waypoints
-        if index + 1 >= count:
+            return self._sequence or tuple(range(self._waypoints))
+
+    def set_sequence(self, order: tuple[int, ...]) -> None:
+        """Fly the current mission in `order` (a permutation of its items) from now on; a
+        mission not yet begun starts at `order[0]`.
+
+        Raises:
+            ValueError: not a permutation of the mission's items.
+        """
+        with self._lock:
+            if sorted(order) != list(range(self._waypoints)):
+                raise ValueError(f"{order} is not an order of {self._waypoints} mission items")
+            self._sequence = tuple(order)
+            begun = self._begun
+        status = self.status()
+        if not begun and status.current_waypoint == 0 and order:
+            self._set(replace(status, current_waypoint=order[0]))
+
+    def waypoint_reached(self, index: int) -> None:
+        """The controller reached waypoint `index`: head for the next one in the sequence, or
+        finish in HOLD after the sequence's last."""
+        status = self.status()
+        sequence = self.sequence()
+        with self._lock:
+            self._begun = True
+        position = sequence.index(index) if index in sequence else len(sequence) - 1
+        if position + 1 >= len(sequence):
             self._set(
                 replace(status, current_waypoint=index, mission_complete=True, mode=Mode.HOLD)
             )
         else:
-            self._set(replace(status, current_waypoint=index + 1))
+            self._set(replace(status, current_waypoint=sequence[position + 1]))

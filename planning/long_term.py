@@ -727,7 +727,15 @@ class LongTermPlanner:
 
         mark = time.perf_counter()
         goal_of_place = [-1, *range(count), -1]
-        path, curvature, legs = _extract_path(query, goal_graph, tour.legs, goal_of_place)
+        node_paths, turns = _continuous_legs(graph, goal_graph, tour.legs, places)
+        if turns:
+            notes.append(
+                f"{turns} waypoint(s) where no path leaves at the heading the robot arrives "
+                "with: it turns on the spot there"
+            )
+        path, curvature, legs = _extract_path(
+            query, node_paths, tour.legs, goal_of_place, places[0][0]
+        )
         timings["path_s"] = time.perf_counter() - mark
         timings["total_s"] = time.perf_counter() - started
         steps = np.hypot(*np.diff(path[:, :2], axis=0).T) if path.shape[0] > 1 else np.zeros(0)
@@ -1160,25 +1168,71 @@ def _merge_edges(old: Edges, added: Edges, n_nodes: int) -> Edges:
     return Edges(*arrays)
 
 
-def _extract_path(
-    query: Roadmap,
+#: A leg that must leave at the arrival heading may cost this much more than the best leg
+#: from any heading, plus `_CONTINUITY_EXTRA_EDGES` median edges (a loop to turn around).
+_CONTINUITY_COST_RATIO = 2.0
+_CONTINUITY_EXTRA_EDGES = 40.0
+
+
+def _continuous_legs(
+    graph: Any,
     goal_graph: GoalGraph,
     legs: Sequence[tuple[int, int]],
-    goal_of_place: Sequence[int],
-) -> tuple[FloatArray, FloatArray, tuple[PlanLeg, ...]]:
-    """The path samples, their curvature and the legs of a tour over places (the goal of
-    each place in `goal_of_place`, −1 for the start)."""
-    leg_rows: list[list[int]] = []
-    first_node = -1
+    places: Sequence[Sequence[int]],
+) -> tuple[list[list[int]], int]:
+    """Roadmap nodes of each leg, every leg after the first leaving from the node (the
+    heading) the previous one arrived at, so the path has no corner at a waypoint; where no
+    such leg exists within a bounded extra cost, the leg from the best heading (the robot
+    turns on the spot) is kept and counted. The tour was chosen on the heading-free costs;
+    the plan's figures are those of the legs returned."""
+    from scipy.sparse.csgraph import dijkstra
+
+    weights = np.asarray(graph.data)
+    extra = _CONTINUITY_EXTRA_EDGES * float(np.median(weights)) if weights.size else 0.0
+    paths: list[list[int]] = []
+    turns = 0
+    arrival: int | None = None
     for i, j in legs:
         nodes = goal_graph.path(i, j)
         if nodes is None:
             raise TourInfeasible(f"no roadmap path from place {i} to place {j}")
+        if arrival is not None and nodes[0] != arrival and len(nodes) > 1:
+            limit = _CONTINUITY_COST_RATIO * float(goal_graph.cost[i, j]) + extra
+            distance, predecessors = dijkstra(
+                graph, directed=True, indices=arrival, return_predecessors=True, limit=limit
+            )
+            targets = np.asarray(places[j], np.intp)
+            best = int(targets[np.argmin(distance[targets])])
+            if np.isfinite(distance[best]):
+                chain = [best]
+                while chain[-1] != arrival:
+                    chain.append(int(predecessors[chain[-1]]))
+                nodes = chain[::-1]
+            else:
+                turns += 1
+        paths.append(nodes)
+        arrival = nodes[-1]
+    return paths, turns
+
+
+def _extract_path(
+    query: Roadmap,
+    node_paths: Sequence[list[int]],
+    legs: Sequence[tuple[int, int]],
+    goal_of_place: Sequence[int],
+    start_node: int,
+) -> tuple[FloatArray, FloatArray, tuple[PlanLeg, ...]]:
+    """The path samples, their curvature and the legs of a tour over places (the goal of
+    each place in `goal_of_place`, −1 for the start), along each leg's roadmap nodes;
+    `start_node` is the path when there are no legs."""
+    leg_rows: list[list[int]] = []
+    first_node = -1
+    for nodes in node_paths:
         if first_node < 0:
             first_node = nodes[0]
         leg_rows.append([query.edge_index(a, b) for a, b in itertools.pairwise(nodes)])
     if first_node < 0:  # no legs: one goal where the robot stands
-        first_node = goal_graph.goal_nodes[0][0]
+        first_node = start_node
     rows = np.array([row for leg in leg_rows for row in leg], np.intp)
     step = query.settings.edge_step_m
     node = query.nodes

@@ -21,7 +21,14 @@ from types import FrameType
 from typing import TYPE_CHECKING, Any
 
 from drivers.mavlink_link import GcsLink, LinkCallbacks, LinkSources
-from drivers.mavlink_vehicle import ArmRequest, Decision, ManualInput, SimpleVehicle
+from drivers.mavlink_vehicle import (
+    ArmRequest,
+    Decision,
+    ManualInput,
+    Mode,
+    ModeRequest,
+    SimpleVehicle,
+)
 from safety.failsafe import FailSafe
 from safety.gate import CommandGate
 from safety.stop_latch import StopLatch
@@ -40,6 +47,7 @@ from swagbot_hw.messages import (
     WheelCommand,
     WheelStatus,
 )
+from swagbot_hw.mission_planner import MissionPlanner, make_mission_planner
 from swagbot_hw.runtime.driver_runner import Source, SourceRunner
 from swagbot_hw.runtime.health import HealthRegistry, HealthSnapshot
 from swagbot_hw.runtime.sd_notify import SystemdNotifier
@@ -126,6 +134,8 @@ class Controller:
         if self.gcs is not None:
             steps["telemetry"] = self._telemetry_step
         self._closers: list[tuple[str, Callable[[], None]]] = []
+        if self.mission_planner is not None:
+            self._closers.append(("planner", self.mission_planner.close))
         self.tasks: dict[str, TaskThread] = {}
         for spec in task_table(config):
             self.tasks[spec.name] = self._make_task(spec, steps.get(spec.name), bodies)
@@ -225,10 +235,20 @@ class Controller:
         self.battery = battery
 
     def _make_autopilot(self) -> Autopilot | None:
-        """Localisation (with GNSS or IMU) and, with the wheel bus, AUTO path tracking."""
+        """Localisation (with GNSS or IMU) and, with the wheel bus, AUTO path tracking; with
+        a field (`planning.field.terrain_file`) the long-term planner's process plans each
+        mission (`swagbot_hw/mission_planner.py`)."""
+        self.mission_planner: MissionPlanner | None = None
         if not (self.config.gnss.enabled or self.config.imu.enabled):
             return None
-        return Autopilot(
+        self.mission_planner = make_mission_planner(self.config, self.clock)
+        battery = self.battery
+
+        def state_of_charge() -> float | None:
+            sample = battery.latest() if battery is not None else None
+            return sample.state_of_charge_ratio if sample is not None else None
+
+        autopilot = Autopilot(
             self.config,
             self.bus,
             self.health,
@@ -236,7 +256,23 @@ class Controller:
             self.swerve,
             self.wheel_status,
             self.clock,
+            mission_planner=self.mission_planner,
+            state_of_charge=state_of_charge,
+            notify=self._tell_operator,
         )
+        if autopilot.planning is not None:
+            self.health.add_check("planner", autopilot.planning.maintain, critical=False)
+        return autopilot
+
+    def _tell_operator(self, text: str, level: str) -> None:
+        """A STATUSTEXT (and the log) from the controller's own decisions."""
+        log.log(logging.ERROR if level == "error" else logging.INFO, "%s", text)
+        gcs = getattr(self, "gcs", None)
+        if gcs is not None:
+            from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+            severity = mavlink.MAV_SEVERITY_ERROR if level == "error" else mavlink.MAV_SEVERITY_INFO
+            gcs.announce(text, severity)
 
     def _make_perception(self) -> PerceptionTask | None:
         """The perception task on the LiDAR's rotations (and the detector on the camera's
@@ -291,7 +327,7 @@ class Controller:
                 ),
             ),
             LinkCallbacks(
-                mode_request=self.vehicle.request_mode,
+                mode_request=self._on_mode_request,
                 arm_request=self._on_arm_request,
                 mission_changed=self._on_mission,
                 manual_input=self.manual_input.publish,
@@ -305,6 +341,16 @@ class Controller:
         self._add_source("mavlink", link)
         self.health.add_check("mavlink:gcs", link.gcs_check, critical=False)
         return link
+
+    def _on_mode_request(self, request: ModeRequest) -> Decision:
+        """AUTO is denied while the long-term planner refuses the mission (or its plan
+        failed), with the reason and the numbers (docs/planning-mission.md)."""
+        planning = self.autopilot.planning if self.autopilot is not None else None
+        if request.mode is Mode.AUTO and planning is not None:
+            refusal = planning.refusal()
+            if refusal is not None:
+                return Decision.deny(refusal)
+        return self.vehicle.request_mode(request)
 
     def _on_arm_request(self, request: ArmRequest) -> Decision:
         """Arming is the operator's re-arm: it clears recovered failsafes that wait for one
@@ -334,8 +380,9 @@ class Controller:
         return Decision.accept()
 
     def _on_mission(self, mission: Mission) -> None:
-        self.mission.publish(mission)
+        # The vehicle first: the plan the topic triggers sets its sequence.
         self.vehicle.mission_changed(mission)
+        self.mission.publish(mission)
 
     def _telemetry_step(self) -> None:
         assert self.gcs is not None
@@ -525,10 +572,14 @@ class Controller:
                 return False, autopilot.tracker_check(now)[1]
             return True, "ok"
 
-        return [
+        rules = [
             Rule(Failsafe.POSE, "pose", pose_ok, persist, stop, recover),
             Rule(Failsafe.TRACKER, "tracker", tracker_ok, persist, stop, recover),
         ]
+        planning = autopilot.planning
+        if planning is not None:
+            rules.append(Rule(Failsafe.PLANNER, "planner", planning.check, persist, stop, recover))
+        return rules
 
     def _failsafe_counters(self) -> dict[str, Any]:
         """How the fail-safe kept up: a packet it dropped is a packet it never checked."""

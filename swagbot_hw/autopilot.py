@@ -5,16 +5,19 @@ trackers are only ever touched by one thread:
 
 1. **localisation**: drains every GNSS epoch, IMU sample and odometry twist that arrived since
    the last tick (in stamp order) into the localiser, publishes `pose`;
-2. **reference path**: when AUTO starts (or a new mission arrives), the mission's remaining
-   waypoints are converted into the local frame and joined into a polyline, from the robot's
-   position when it is not already at the first of them. Until the long-term planner exists,
-   this is ArduPilot Rover's straight legs between waypoints, in the uploaded order;
+2. **reference path**: when AUTO starts (or a new mission arrives), the route
+   (`swagbot_hw/mission_route.py`): with a long-term planner (`planning.field.terrain_file`)
+   the planned legs in the planned order, each a segment that ends at its waypoint; without
+   one, ArduPilot Rover's straight legs between the remaining waypoints in upload order.
+   A new mission is planned as soon as it arrives, in every mode, so a refusal reaches the
+   operator before AUTO (docs/planning-mission.md);
 3. **tracker**: `control.tracker` (pure pursuit or RHEC, switchable at runtime) turns pose and
    path into a body twist; the twist goes through swerve kinematics into `wheel_cmd_request`
    — the command gate still decides what reaches the wheels;
 4. **progress**: a waypoint counts as reached when the robot is within its acceptance radius or
-   has passed it along the path; the last one when the tracker reports the goal reached. The
-   vehicle state moves on (MISSION_CURRENT / ITEM_REACHED go out through the link), and the
+   has passed it along the path (or the tracker stops at its segment's end); the mission's
+   last one when the tracker reports the goal reached. The vehicle state moves on in the
+   mission's sequence (MISSION_CURRENT / ITEM_REACHED go out through the link), and the
    mission ends in HOLD.
 
 Outside AUTO it only localises. Health: `localisation` (ok / degraded / lost) and `tracker`
@@ -30,24 +33,43 @@ import threading
 from collections import Counter
 from typing import Any
 
-import numpy as np
-
 from control.swerve import SwerveDrive
 from control.tracker import PathGeometry, Tracker, TrackerOutput, TrackerStatus, zero_output
 from drivers.anpp_codec import AnppSample
 from drivers.gnss_nmea import Fix, GnssEpoch
-from drivers.mavlink_vehicle import GlobalPosition, Mode, NavigationStatus, SimpleVehicle
+from drivers.mavlink_vehicle import (
+    GlobalPosition,
+    Mode,
+    ModeRequest,
+    NavigationStatus,
+    SimpleVehicle,
+)
 from swagbot_hw.config import SwagbotConfig
 from swagbot_hw.errors import SwagbotError
-from swagbot_hw.messages import Mission, Path, Pose, Twist, WheelCommand, WheelStatus
+from swagbot_hw.messages import (
+    Mission,
+    MissionPlan,
+    Path,
+    PlanStatus,
+    Pose,
+    Twist,
+    WheelCommand,
+    WheelStatus,
+)
+from swagbot_hw.mission_planner import MissionPlanner
+from swagbot_hw.mission_route import (
+    MissionPlanning,
+    Segment,
+    Target,
+    planned_route,
+    straight_route,
+)
 from swagbot_hw.runtime.health import HealthRegistry
 from swagbot_hw.runtime.stats import RollingStats
 from swagbot_hw.runtime.topics import QueueTopic, Subscription, Topic, TopicBus
 
 log = logging.getLogger(__name__)
 
-#: A path point closer than this to the robot is where it already is (m).
-_AT_START_M = 0.5
 #: GPS_FIX_TYPE for the fix qualities (MAVLink: 3 3D, 4 DGPS, 5 RTK float, 6 RTK fixed).
 _FIX_TYPES = {"rtk_fixed": 6, "rtk_float": 5, "dgps": 4, "autonomous": 3}
 
@@ -112,6 +134,9 @@ class Autopilot:
         swerve: SwerveDrive | None,
         wheel_status: Topic[WheelStatus] | None,
         clock: Any,
+        mission_planner: MissionPlanner | None = None,
+        state_of_charge: Any = None,
+        notify: Any = None,
     ) -> None:
         from control.localisation import Localisation
 
@@ -138,8 +163,21 @@ class Autopilot:
         self._lock = threading.Lock()
         self._path: Path | None = None
         self._geometry: PathGeometry | None = None
-        self._waypoints_s: list[tuple[int, float, float, tuple[float, float]]] = []
+        self._segments: list[Segment] = []
+        self._segment = 0
+        self._waypoints_s: tuple[Target, ...] = ()
         self._mission: Mission | None = None
+        self._notify = notify or (lambda text, level: log.info("%s", text))
+        self.planning: MissionPlanning | None = None
+        if mission_planner is not None:
+            self.planning = MissionPlanning(
+                config,
+                mission_planner,
+                bus.declare("mission_plan", MissionPlan, None),
+                state_of_charge or (lambda: None),
+                self._notify,
+                self.vehicle.set_sequence,
+            )
         self._active = False
         self._s_hint: float | None = None
         self._last_output: TrackerOutput | None = None
@@ -204,6 +242,8 @@ class Autopilot:
         """One control tick: localise; in AUTO also track. Returns the command to request
         (None outside AUTO)."""
         pose = self.localise(now_s)
+        if self.planning is not None:
+            self.planning.tick(self.mission.latest(), pose, self.localiser.to_local, now_s)
         status = self.vehicle.status()
         if status.mode is not Mode.AUTO or self.swerve is None:
             self._active = False
@@ -231,11 +271,15 @@ class Autopilot:
         if mission is None or not mission.waypoints:
             return zero_output(now_s, TrackerStatus.NO_PATH, "no mission")
         if not self._active or self._mission is not mission:
-            try:
-                self._start(mission, pose, current, now_s)
-            except (ValueError, SwagbotError) as error:  # no origin yet, a degenerate path
-                self._active = False
-                return zero_output(now_s, TrackerStatus.FAILED, f"no path: {error}")
+            waiting = self._start(mission, pose, current, now_s)
+            if waiting is not None:
+                return waiting
+        elif self.planning is not None:
+            replanned = self.planning.fresh_route()
+            if replanned is not None:
+                waiting = self._take_route(mission, replanned, now_s)
+                if waiting is not None:
+                    return waiting
         assert self._path is not None and self._geometry is not None
         if now_s < self._failure_until_s and self.tracker_name != "rhec":
             return zero_output(now_s, TrackerStatus.FAILED, "injected tracker failure")
@@ -249,71 +293,126 @@ class Autopilot:
         self._progress(pose, output)
         return output
 
-    def _start(self, mission: Mission, pose: Pose, current: int, now_s: float) -> None:
-        points: list[tuple[float, float]] = []
-        self._waypoints_s = []
-        for index, waypoint in enumerate(mission.waypoints):
-            if index < current:
-                continue
-            x, y, _ = self.localiser.to_local(
-                waypoint.latitude_deg, waypoint.longitude_deg, waypoint.altitude_m
-            )
-            points.append((x, y))
-        first = points[0]
-        if math.hypot(first[0] - pose.x_m, first[1] - pose.y_m) > _AT_START_M:
-            points.insert(0, (pose.x_m, pose.y_m))
-        if len(points) < 2:  # already at the only waypoint: a path of one step ahead of it
-            heading = pose.yaw_rad
-            points.append((first[0] + 0.1 * math.cos(heading), first[1] + 0.1 * math.sin(heading)))
-        geometry = PathGeometry(np.asarray(points))
-        for index, waypoint in enumerate(mission.waypoints):
-            if index < current:
-                continue
-            x, y, _ = self.localiser.to_local(
-                waypoint.latitude_deg, waypoint.longitude_deg, waypoint.altitude_m
-            )
-            s = geometry.project(x, y).s_m
-            self._waypoints_s.append((index, s, waypoint.acceptance_radius_m, (x, y)))
-        path = Path(
-            now_s, geometry.points_m, self.config.control.cruise_speed_mps, source="mission"
-        )
-        self._path, self._geometry = path, geometry
-        self._mission = mission
+    def _start(
+        self, mission: Mission, pose: Pose, current: int, now_s: float
+    ) -> TrackerOutput | None:
+        """Make the route for AUTO from waypoint `current`; a zero output while the robot
+        must wait for it (or may not go), else None."""
+        self._active = False
+        try:
+            if self.planning is None:
+                segments = straight_route(
+                    mission,
+                    pose,
+                    current,
+                    self.localiser.to_local,
+                    self.config.control.cruise_speed_mps,
+                    now_s,
+                )
+                self._use_route(mission, segments, current, now_s)
+                return None
+            sequence = self.vehicle.sequence()
+            if current not in sequence:
+                raise ValueError(f"waypoint {current} is not in the mission")
+            remaining = sequence[sequence.index(current) :]
+            answer = self.planning.route(mission, pose, remaining, self.localiser.to_local)
+        except (ValueError, SwagbotError) as error:  # no origin yet, a degenerate path
+            return zero_output(now_s, TrackerStatus.FAILED, f"no path: {error}")
+        if isinstance(answer, str):
+            if self.planning.refused(answer):
+                self._hold(answer)
+            return zero_output(now_s, TrackerStatus.NO_PATH, answer)
+        return self._take_route(mission, answer, now_s)
+
+    def _take_route(
+        self, mission: Mission, plan: MissionPlan, now_s: float
+    ) -> TrackerOutput | None:
+        if plan.status is not PlanStatus.OK:
+            self._active = False
+            self._hold(f"route refused: {plan.reason}")
+            return zero_output(now_s, TrackerStatus.NO_PATH, f"route refused: {plan.reason}")
+        try:
+            segments = planned_route(plan, mission, self.config.control.cruise_speed_mps, now_s)
+        except ValueError as error:
+            self._active = False
+            return zero_output(now_s, TrackerStatus.FAILED, f"no path: {error}")
+        self._use_route(mission, segments, plan.order[0], now_s)
+        return None
+
+    def _hold(self, reason: str) -> None:
+        """The mission cannot be driven: HOLD, and tell the operator why."""
+        if self.vehicle.status().mode is Mode.AUTO:
+            self.vehicle.request_mode(ModeRequest(Mode.HOLD, "long-term planner"))
+            self._notify(f"AUTO stopped: {reason}", "error")
+
+    def _use_route(
+        self, mission: Mission, segments: list[Segment], current: int, now_s: float
+    ) -> None:
+        self._segments, self._mission = segments, mission
         self._active = True
-        self._s_hint = 0.0  # the path starts at the robot (or at its first waypoint)
         self.paths_built += 1
+        self._enter_segment(0, now_s)
+        total_m = sum(segment.geometry.length_m for segment in segments)
+        log.info(
+            "AUTO: %d segment(s), %.1f m, from waypoint %d at %.2f m/s",
+            len(segments),
+            total_m,
+            current,
+            segments[0].path.speed_mps,
+        )
+
+    def _enter_segment(self, index: int, now_s: float) -> None:
+        segment = self._segments[index]
+        path = dataclasses.replace(segment.path, stamp_s=now_s)
+        self._segment = index
+        self._path, self._geometry = path, segment.geometry
+        self._waypoints_s = segment.targets
+        self._s_hint = 0.0  # a segment starts at the robot (or at its previous waypoint)
         with self._lock:
             self.trackers[self.tracker_name].reset()
         self.reference_path.publish(path)
-        log.info(
-            "AUTO: path of %d points, %.1f m, from waypoint %d at %.2f m/s",
-            geometry.points_m.shape[0],
-            geometry.length_m,
-            current,
-            path.speed_mps,
-        )
 
     def _progress(self, pose: Pose, output: TrackerOutput) -> None:
         assert self._geometry is not None
         projection = self._geometry.project(pose.x_m, pose.y_m, self._s_hint, window_m=6.0)
         self._s_hint = projection.s_m
         current = self.vehicle.status().current_waypoint or 0
-        for index, s_m, radius_m, (x, y) in self._waypoints_s:
-            if index != current:
+        final_segment = self._segment == len(self._segments) - 1
+        for position, target in enumerate(self._waypoints_s):
+            if target.index != current:
                 continue
-            last = index == self._waypoints_s[-1][0]
-            if last:
+            segment_end = position == len(self._waypoints_s) - 1
+            if segment_end and final_segment:
                 reached = output.status is TrackerStatus.GOAL_REACHED
             else:
-                near = math.hypot(x - pose.x_m, y - pose.y_m) <= radius_m
-                reached = near or projection.s_m >= s_m
+                x, y = target.xy_m
+                near = math.hypot(x - pose.x_m, y - pose.y_m) <= target.radius_m
+                stopped = segment_end and output.status is TrackerStatus.GOAL_REACHED
+                reached = near or stopped or projection.s_m >= target.s_m
             if reached:  # the GCS sees each one as MISSION_ITEM_REACHED
-                if last:
-                    log.info("waypoint %d reached: mission complete", index)
+                if segment_end and final_segment:
+                    log.info("waypoint %d reached: mission complete", target.index)
                 else:
-                    log.debug("waypoint %d reached", index)
-                self.vehicle.waypoint_reached(index)
-                current = index + 1
+                    log.debug("waypoint %d reached", target.index)
+                self.vehicle.waypoint_reached(target.index)
+                current = self.vehicle.status().current_waypoint or 0
+                if segment_end and not final_segment:
+                    self._enter_segment(self._segment + 1, output.twist.stamp_s)
+                    return
+
+    def request_replan(self, now_s: float) -> int | None:
+        """Plan the route again from the robot's pose through the rest of the sequence while
+        it drives on (the bench's planner faults; replanning after new obstacles). Returns the
+        request id, or None when not driving a planned route."""
+        pose, mission = self.pose.latest(), self._mission
+        if self.planning is None or not self._active or pose is None or mission is None:
+            return None
+        current = self.vehicle.status().current_waypoint or 0
+        sequence = self.vehicle.sequence()
+        if current not in sequence:
+            return None
+        remaining = sequence[sequence.index(current) :]
+        return self.planning.replan(mission, pose, remaining, self.localiser.to_local)
 
     def _command(self, twist: Twist, now_s: float, source: str) -> WheelCommand:
         status = self.wheel_status.latest() if self.wheel_status is not None else None
@@ -385,10 +484,10 @@ class Autopilot:
         if not self._active or output is None or pose is None or geometry is None:
             return None
         current = self.vehicle.status().current_waypoint or 0
-        target = next((w for w in self._waypoints_s if w[0] == current), None)
+        target = next((w for w in self._waypoints_s if w.index == current), None)
         if target is None:
             return None
-        x, y = target[3]
+        x, y = target.xy_m
         bearing = math.degrees(math.atan2(x - pose.x_m, y - pose.y_m)) % 360.0
         heading = math.degrees(math.pi / 2 - pose.yaw_rad) % 360.0
         return NavigationStatus(
@@ -418,4 +517,5 @@ class Autopilot:
                 **({"solver": solver} if solver is not None else {}),
             },
             "localisation": self.localiser.counters(),
+            **(self.planning.report() if self.planning is not None else {}),
         }

@@ -286,6 +286,62 @@ class Mission:
     mission_id: int = 0
 
 
+class PlanStatus(enum.Enum):
+    """How a mission plan request ended."""
+
+    OK = "ok"
+    REFUSED = "refused"
+    """The mission cannot be done as asked: the battery, a waypoint the robot cannot stand on
+    or reach; the operator must change it."""
+    FAILED = "failed"
+    """The planner itself failed (an exception): a fault, retried."""
+
+
+@dataclass(frozen=True)
+class PlannedLeg:
+    """One leg of a mission plan: the reference path (N, 2) in `local` to mission item
+    `to_index` (N ≥ 1: a leg to a waypoint where the previous one already is has one point)."""
+
+    to_index: int
+    points_m: npt.NDArray[np.float64]
+    length_m: float
+    energy_j: float
+    time_s: float
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "points_m", _frozen_array(self.points_m, np.float64, (2,)))
+
+
+@dataclass(frozen=True)
+class MissionPlan:
+    """The long-term planner's answer to one request (`swagbot_hw/mission_planner.py`).
+
+    `order` lists mission item indices in visit order (the legs' `to_index`); the totals
+    and `battery` (one line with the numbers) hold for OK and for a battery refusal."""
+
+    stamp_s: float
+    request_id: int
+    mission_stamp_s: float
+    status: PlanStatus
+    reason: str = ""
+    order: tuple[int, ...] = ()
+    legs: tuple[PlannedLeg, ...] = ()
+    start_xy_yaw: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    length_m: float = 0.0
+    energy_j: float = 0.0
+    time_s: float = 0.0
+    battery: str = ""
+    elapsed_s: float = 0.0
+    notes: tuple[str, ...] = ()
+
+    def route_points_m(self) -> npt.NDArray[np.float64]:
+        """Every leg's points joined (M, 2), the junctions once."""
+        if not self.legs:
+            return np.zeros((0, 2))
+        parts = [self.legs[0].points_m] + [leg.points_m[1:] for leg in self.legs[1:]]
+        return np.vstack(parts)
+
+
 @dataclass(frozen=True)
 class StopReason:
     """Why motion is stopped: which source tripped, and a human-readable reason."""

@@ -132,7 +132,7 @@ def run(args: argparse.Namespace, config: SwagbotConfig) -> int:
     mission_path = Path(args.mission)
     heightmap = load_heightmap(terrain_path)
     obstacles = load_obstacles(Path(args.obstacles)) if args.obstacles else {}
-    terrain_map = _terrain_map(heightmap, obstacles)
+    terrain_map = terrain_map_of(heightmap, obstacles)
     mission = load_mission(mission_path, config)
     start = parse_start(args.start) if args.start else (*mission.goals_xy_m[0], None)
     end_name = args.end or mission.end
@@ -416,7 +416,7 @@ def parse_start(text: str) -> tuple[float, float, float | None]:
     return values[0], values[1], yaw
 
 
-def _terrain_map(heightmap: Heightmap, obstacles: dict[str, tuple[Any, ...]]) -> TerrainMap:
+def terrain_map_of(heightmap: Heightmap, obstacles: dict[str, tuple[Any, ...]]) -> TerrainMap:
     from swagbot_hw.sim.terrain import TerrainMap
 
     return TerrainMap(

@@ -6,12 +6,15 @@ the hook does nothing until its time, then stalls or raises once.
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
 import time
 from typing import Any
 
 from swagbot_hw.bench.registry import FaultRequest, FaultSpec, register_fault
+
+log = logging.getLogger(__name__)
 
 
 def _hook_at(controller: Any, task: str, request: FaultRequest, t0_s: float, act: Any) -> None:
@@ -112,6 +115,62 @@ register_fault(
         "controller",
         _tracker_failure,
         default_duration_s=2.0,
+    )
+)
+
+
+def _planning(controller: Any, fault: str) -> Any:
+    autopilot = controller.autopilot
+    if autopilot is None or autopilot.planning is None:
+        raise RuntimeError(
+            f"{fault}: this controller has no long-term planner (planning.field.terrain_file; "
+            "the mission scenario gives it one)"
+        )
+    return autopilot
+
+
+def _planner_fault(fault: str, inject: Any) -> Any:
+    def install(controller: Any, request: FaultRequest, t0_s: float) -> None:
+        autopilot = _planning(controller, fault)
+
+        def act() -> None:
+            inject(autopilot.planning.backend, request)
+            asked = autopilot.request_replan(controller.clock())
+            log.warning("fault %s: replan request %s", fault, asked)
+
+        _hook_at(controller, "control", request, t0_s, act)
+
+    return install
+
+
+register_fault(
+    FaultSpec(
+        "planner_hang",
+        "At T the long-term planner is asked for the route from the robot's pose (as after a "
+        "new obstacle) and its process stops answering for D seconds (default 60).",
+        "The robot drives on while the request is pending; after "
+        "planning.long_term.plan_timeout_s the watchdog stops it (source watchdog:planner, "
+        "'planner hung: no answer to plan request N'), the supervisor kills and restarts the "
+        "planner process and sends the request again; once answered and healthy for "
+        "watchdog recover time the robot resumes on the new route.",
+        "controller",
+        _planner_fault(
+            "planner_hang", lambda backend, r: backend.inject_hang(r.duration_s or 60.0)
+        ),
+        default_duration_s=60.0,
+    )
+)
+register_fault(
+    FaultSpec(
+        "planner_exception",
+        "At T the long-term planner is asked for the route from the robot's pose and raises "
+        "an exception on it.",
+        "The failed plan is announced (STATUSTEXT 'Mission plan failed'); the watchdog stops "
+        "the robot (source watchdog:planner, 'plan failed: RuntimeError: …'); the request is "
+        "retried after planning.long_term.plan_retry_s, and once it succeeds and the item "
+        "has been healthy for the watchdog's recover time the robot resumes.",
+        "controller",
+        _planner_fault("planner_exception", lambda backend, _r: backend.inject_exception()),
     )
 )
 

@@ -206,6 +206,8 @@ class GcsClient:
         self.vehicle = vehicle
         self.mission = mission
         self.start_mission = start_mission
+        #: Called with MISSION_CURRENT's seq (the bench's truth follows the robot's order).
+        self.on_mission_current: Callable[[int], None] | None = None
         self.record_path = Path(record_path) if record_path else None
         self.override = override
         self.target = (target_system, target_component)
@@ -430,6 +432,8 @@ class GcsClient:
                     self.vehicle_state = int(message.system_status)
                 if message.get_type() == "STATUSTEXT":
                     self._counts.statustexts.append(message.text)
+                if message.get_type() == "MISSION_CURRENT" and self.on_mission_current:
+                    self.on_mission_current(int(message.seq))
                 self._inbox.append(message)
 
     def recv(

@@ -32,8 +32,7 @@ from swagbot_hw.bench.registry import (
     load_plugins,
 )
 from swagbot_hw.bench.report_lines import outcome_lines
-from swagbot_hw.config import SwagbotConfig
-from swagbot_hw.config.loader import validate_config
+from swagbot_hw.config import SwagbotConfig, with_overrides
 from swagbot_hw.errors import ConfigError, UsageError
 from swagbot_hw.logs import setup_logging
 
@@ -158,9 +157,12 @@ def _controller_process(
 
     recording: list[Any] = []
 
+    sent_route: list[Any] = [None]
+
     def poll(controller: Controller) -> None:
         if record_dir is not None and not recording and controller.wheel_can is not None:
             _start_can_recording(controller, record_dir, recording)
+        _send_route(controller, connection, sent_route)
         while connection.poll():
             if connection.recv() == "stop":
                 controller.request_shutdown("bench stop")
@@ -172,6 +174,21 @@ def _controller_process(
     code = run_controller(config, hooks)
     connection.close()
     sys.exit(code)
+
+
+def _send_route(controller: Controller, connection: Connection, sent: list[Any]) -> None:
+    # The bench's truth measures the robot against the route it drives (the long-term
+    # planner's, which only the controller knows): send each new one across.
+    from swagbot_hw.messages import MissionPlan, PlanStatus
+
+    autopilot = controller.autopilot
+    if autopilot is None or autopilot.planning is None:
+        return
+    plan = autopilot.planning.plans.latest()
+    if isinstance(plan, MissionPlan) and plan is not sent[0] and plan.status is PlanStatus.OK:
+        sent[0] = plan
+        with contextlib.suppress(OSError):
+            connection.send(("route", plan.route_points_m()))
 
 
 def _start_can_recording(controller: Controller, record_dir: Path, recording: list[Any]) -> None:
@@ -204,6 +221,23 @@ def _receive(connection: Connection, kind: str, timeout_s: float) -> tuple[Any, 
     return None
 
 
+def _route_or_message(connection: Connection, plant: Plant) -> tuple[Any, ...] | None:
+    """Within 50 ms: hand a route the controller sent to the world's truth; return any
+    other message (the controller is finishing)."""
+    try:
+        if not connection.poll(0.05):
+            return None
+        message = tuple(connection.recv())
+    except (EOFError, OSError):
+        return ("gone",)
+    if message[0] == "route":
+        world = plant.world.get("world")
+        if world is not None:
+            world.follow_route(message[1])
+        return None
+    return message
+
+
 def run_bench(config: SwagbotConfig, options: BenchOptions) -> int:
     """Run one bench session; returns 0 when it completed, 1 when the controller crashed."""
     scenario = SCENARIOS[options.scenario]
@@ -224,7 +258,7 @@ def run_bench(config: SwagbotConfig, options: BenchOptions) -> int:
             plant.at(request.at_s, f"fault {request.name}", _plant_fault(plant, request))
     plant.start()
     try:
-        config = _with_overrides(config, plant.controller_overrides)
+        config = with_overrides(config, plant.controller_overrides)
     except ConfigError:
         plant.stop()
         raise
@@ -257,16 +291,22 @@ def run_bench(config: SwagbotConfig, options: BenchOptions) -> int:
             options.duration_s,
             options.seed,
         )
+        early: tuple[Any, ...] | None = None
         with BenchProgress(plant, options.duration_s) as progress:
             while plant.elapsed_s() < options.duration_s and not interrupted:
                 plant.run_due()
                 progress.update()
-                if not process.is_alive() or parent_end.poll(0.05):
+                if not process.is_alive():
+                    break
+                early = _route_or_message(parent_end, plant)
+                if early is not None:
                     break  # the controller finished early: it crashed or a task died
         duration_s = plant.elapsed_s()
         with contextlib.suppress(OSError):  # the controller may have gone already
             parent_end.send("stop")
-        result = _receive(parent_end, "report", config.runtime.shutdown_deadline_s + 5.0)
+        result = early if early is not None and early[0] == "report" else None
+        if result is None:
+            result = _receive(parent_end, "report", config.runtime.shutdown_deadline_s + 5.0)
         code = EXIT_CRASHED
         if result is not None:
             report = {
@@ -360,20 +400,6 @@ class BenchProgress:
     def __exit__(self, *_exc: object) -> None:
         if self._progress is not None:
             self._progress.stop()
-
-
-def _with_overrides(config: SwagbotConfig, overrides: dict[str, Any]) -> SwagbotConfig:
-    """The controller's config with the plant's endpoint overrides, validated again."""
-    if not overrides:
-        return config
-    data = config.model_dump(mode="python")
-    for key_path, value in overrides.items():
-        *parents, leaf = key_path.split(".")
-        node = data
-        for key in parents:
-            node = node.setdefault(key, {})
-        node[leaf] = value
-    return validate_config(data)
 
 
 def _add_failsafe_latency(plant: Plant, report: dict[str, Any]) -> None:

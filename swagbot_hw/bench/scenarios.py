@@ -116,6 +116,11 @@ def _driving(plant: Plant, spec: WorldSpec) -> None:
     world: WorldFactory | None = None
     if spec.heightmap is not None:
         heightmap = spec.heightmap
+        if spec.plan_long_term:
+            from swagbot_hw.sim.field_files import prepare_field
+
+            for key, value in prepare_field(plant.config, heightmap).items():
+                plant.override(key, value)
 
         def world(plant: Plant, body: BodyPlant) -> WorldPlant:
             made = add_world_plant(plant, body, TerrainMap(heightmap), spec.crowd_bounds)
@@ -124,9 +129,13 @@ def _driving(plant: Plant, spec: WorldSpec) -> None:
             return made
 
     _static(plant, spec.mission, moving=True, world=world)
-    plant.world["body"].tracking = TrackingRecorder(
-        spec.course_m, plant.config.control.cruise_speed_mps, end_margin_m=spec.end_margin_m
-    )
+    gcs, made_world = plant.world.get("gcs"), plant.world.get("world")
+    if gcs is not None and made_world is not None:
+        gcs.on_mission_current = made_world.heading_for
+    if not spec.plan_long_term:  # else measured against the controller's route, once sent
+        plant.world["body"].tracking = TrackingRecorder(
+            spec.course_m, plant.config.control.cruise_speed_mps, end_margin_m=spec.end_margin_m
+        )
 
 
 def _world_scenario(name: str) -> Callable[[Plant], None]:
@@ -214,9 +223,11 @@ register_scenario(
         "mission",
         "The simulated trial as the stack stands: a generated 2 ha pasture (≤ 5 m relief, "
         "≤ 6°), 5–12 waypoints ≈ 25 m apart (`[sim.trial]`), an ORCA crowd around them "
-        "(`[sim.crowd]`, off with sim.crowd.enabled=false). No long-term or local planner "
-        "yet: AUTO drives straight legs and the fail-safe stops for agents. The report adds "
-        "`mission` (waypoints, reached, distance, energy, duration) and `collisions`.",
+        "(`[sim.crowd]`, off with sim.crowd.enabled=false). The long-term planner plans the "
+        "mission on the pasture (order, clothoid legs, battery check; "
+        "sim.trial.long_term_planner=false: straight legs); no local planner yet: the "
+        "fail-safe stops for agents. The report adds `planning` (the plans), `mission` "
+        "(waypoints, reached, distance, energy, duration) and `collisions`.",
         _world_scenario("mission"),
     )
 )

@@ -86,6 +86,8 @@ class WorldPlant:
         self.frames_rendered = 0
         self.trial: TrialRecorder | None = None
         self.reached: list[float] = []  # bench time each waypoint was reached, in order
+        self._reached_indices: set[int] = set()
+        self._heading_for: int | None = None
         self._moving_since_s: float | None = None
         #: (bench time, agents' (x, y) in the robot's true base frame) every TRUTH_PERIOD_S.
         self.truth_samples: list[tuple[float, list[list[float]]]] = []
@@ -93,7 +95,8 @@ class WorldPlant:
 
     def set_mission(self, waypoints_m: npt.ArrayLike, acceptance_m: float) -> None:
         """The mission's waypoints (local, m): the report counts those the true pose reached
-        (within `acceptance_m`, in order)."""
+        (within `acceptance_m`, in any order); the metrics' goal is the one the controller
+        heads for (`heading_for`; before it says, the first unreached one in upload order)."""
         self._waypoints_m = np.asarray(waypoints_m, dtype=np.float64).reshape(-1, 2)
         self._acceptance_m = acceptance_m
         metrics = self.plant.config.metrics
@@ -103,6 +106,33 @@ class WorldPlant:
             np.vstack((start, self._waypoints_m)),
             MetricSettings(window_s=metrics.window_s, vicinity_radius_m=metrics.agents_radius_m),
         )
+
+    def follow_route(self, points_m: npt.ArrayLike) -> None:
+        """The reference path the controller drives (the long-term planner's legs, joined):
+        the truth's path deviation (metric 4) and `tracking` are measured against it from
+        now on, as the paper measures against the planner's reference."""
+        from swagbot_hw.bench.body_plant import TrackingRecorder
+
+        points = np.asarray(points_m, dtype=np.float64).reshape(-1, 2)
+        if self.trial is not None:
+            self.trial.set_reference_path(points)
+        config = self.plant.config
+        self.body.tracking = TrackingRecorder(
+            points, config.control.cruise_speed_mps, end_margin_m=self._acceptance_m
+        )
+
+    def heading_for(self, index: int | None) -> None:
+        """The waypoint the controller says it heads for (MAVLink MISSION_CURRENT; the
+        lock-step sim's vehicle state): with the long-term planner the order is its own, so
+        the truth follows it (any thread)."""
+        self._heading_for = index
+
+    def _goal_index(self) -> int:
+        count = self._waypoints_m.shape[0]
+        declared = self._heading_for
+        if declared is not None and 0 <= declared < count:
+            return declared
+        return min(set(range(count)) - self._reached_indices)
 
     # --- what the sensors read ---------------------------------------------------------------
 
@@ -233,6 +263,7 @@ class WorldPlant:
             self.energy_j += power_w * dt_s  # from the first motion to the last waypoint
         if done:
             return
+        index = self._goal_index()
         target = self._waypoints_m[index]
         if self.trial is not None and self._moving_since_s is not None:
             agents = self._agents
@@ -245,8 +276,14 @@ class WorldPlant:
                 agents[:, :2] if agents.shape[0] else None,
                 agents[:, 2] if agents.shape[0] else 0.0,
             )
-        if math.hypot(target[0] - x_m, target[1] - y_m) <= self._acceptance_m:
-            self.reached.append(now_s)
+        # Every waypoint whose circle the true pose is in counts, whichever the goal: the
+        # controller's own position estimate decides when it turns to the next, and a 10 Hz
+        # truth would otherwise miss a circle left within one step of entering it.
+        distances = np.hypot(self._waypoints_m[:, 0] - x_m, self._waypoints_m[:, 1] - y_m)
+        for entered in np.flatnonzero(distances <= self._acceptance_m):
+            if int(entered) not in self._reached_indices:
+                self._reached_indices.add(int(entered))
+                self.reached.append(now_s)
 
     @property
     def has_mission(self) -> bool:
@@ -254,8 +291,8 @@ class WorldPlant:
         return self._waypoints_m.shape[0] > 0
 
     def mission_report(self) -> dict[str, Any]:
-        """The `mission` section: waypoints, reached (true pose, in order), distance, energy,
-        the time from the first motion to the last waypoint reached (or to now), the first
+        """The `mission` section: waypoints, reached (true pose, see `set_mission`), distance,
+        energy, the time from the first motion to the last waypoint reached (or to now), the first
         motion's run time and the time the energy was integrated over (first motion to the
         last waypoint when all are reached, else to now)."""
         now_s = self.plant.elapsed_s()

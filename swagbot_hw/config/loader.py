@@ -222,3 +222,22 @@ def load_config(path: str | Path, sets: Sequence[str] = ()) -> SwagbotConfig:
     if problems:
         raise ConfigError(problems)
     return config
+
+
+def with_overrides(config: SwagbotConfig, overrides: dict[str, Any]) -> SwagbotConfig:
+    """`config` with dotted-key values replaced (the bench plant's endpoints and field files),
+    validated again.
+
+    Raises:
+        ConfigError: the result is not a valid config (naming the key).
+    """
+    if not overrides:
+        return config
+    data = config.model_dump(mode="python")
+    for key_path, value in overrides.items():
+        *parents, leaf = key_path.split(".")
+        node = data
+        for key in parents:
+            node = node.setdefault(key, {})
+        node[leaf] = value
+    return validate_config(data)

@@ -68,7 +68,25 @@ class SwagbotConfig(Section):
             )
         problems.extend(self._failsafe_inside_dynamic_area())
         problems.extend(self._can_stop_inside_failsafe_area())
+        problems.extend(self._field_has_a_fixed_origin())
         return problems
+
+    def _field_has_a_fixed_origin(self) -> list[ConfigProblem]:
+        # The field's terrain is in the local frame: a frame that moves to wherever the
+        # first fix was at each start would move the whole map under the robot.
+        terrain = self.planning.field.terrain_file
+        origin = self.control.localisation.origin
+        if not terrain or origin == "config":
+            return []
+        return [
+            ConfigProblem(
+                "control.localisation.origin",
+                repr(origin),
+                f"planning.field.terrain_file ({terrain}) is in the local frame, which needs a "
+                "fixed origin",
+                '"config" (with origin_lat_deg, origin_lon_deg, origin_height_m)',
+            )
+        ]
 
     def _can_stop_inside_failsafe_area(self) -> list[ConfigProblem]:
         # At top speed v, an obstacle first seen at the edge of the fail-safe sector

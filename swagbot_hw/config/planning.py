@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 from swagbot_hw.config.fields import Section, setting
 
 
@@ -123,7 +125,37 @@ class LongTermSettings(Section):
     reorder_goals: bool = setting(
         True,
         "Visit a mission's waypoints in the order of least energy (ATSP); false keeps the "
-        "uploaded order (a mission or `swagbot plan --keep-order` may ask for it too).",
+        "uploaded order (a mission or `swagbot plan --keep-order` may ask for it too). Read "
+        "when a mission arrives.",
+        live=True,
+    )
+    mission_end: Literal["last", "free"] = setting(
+        "last",
+        "Where a reordered MAVLink mission ends: at its last item, as the operator uploaded "
+        "it (the gate, the shed), or 'free': after whichever waypoint is cheapest.",
+    )
+    plan_timeout_s: float = setting(
+        10.0,
+        "A plan request the planner process has not answered after this long (from when it "
+        "was asked, or from when the roadmap was ready if later) is a hung planner: the "
+        "watchdog stops the robot and the process is restarted.",
+        gt=0.0,
+        le=600.0,
+    )
+    plan_retry_s: float = setting(
+        5.0,
+        "After a failed plan (an exception in the planner) the same request is sent again "
+        "after this long; the robot stays stopped until one succeeds.",
+        gt=0.0,
+        le=600.0,
+    )
+    resume_tolerance_m: float = setting(
+        1.0,
+        "At AUTO start the mission's plan is driven as planned when the robot is within this "
+        "of the plan's start (and heading the same way within 30°); otherwise the route from "
+        "where it stands is planned again, in the plan's order.",
+        gt=0.0,
+        le=100.0,
     )
     battery_reserve_ratio: float = setting(
         0.2,
@@ -227,9 +259,31 @@ class ModeSwitcherSettings(Section):
     )
 
 
+class FieldSettings(Section):
+    """The field the robot works in, for the long-term planner (`docs/planning-mission.md`):
+    its terrain in the local frame (the localisation origin), its fixed obstacles and the
+    roadmap saved for it. Without a terrain file, AUTO drives straight legs in upload order."""
+
+    terrain_file: str = setting(
+        "",
+        "Heightmap of the field (.npz or .csv, `swagbot plan --terrain`), x east and y north "
+        "of the localisation origin; empty: no long-term planner.",
+    )
+    obstacles_file: str = setting(
+        "", "Fixed obstacles and no-go areas (swagbot-obstacles JSON); empty: none."
+    )
+    roadmap_file: str = setting(
+        "",
+        "Roadmap saved for this field (`swagbot plan --save-roadmap`): loaded at start when it "
+        "was built on this terrain, else built (tens of seconds for hectares) and written "
+        "here; empty: built at every start and not kept.",
+    )
+
+
 class PlanningSettings(Section):
     """Every planner."""
 
+    field: FieldSettings = setting(FieldSettings(), "The field: terrain, obstacles, roadmap.")
     energy: EnergySettings = setting(EnergySettings(), "Energy model of motion.")
     roadmap: RoadmapSettings = setting(RoadmapSettings(), "Roadmap generation.")
     long_term: LongTermSettings = setting(LongTermSettings(), "Long-term planner.")

@@ -75,6 +75,11 @@ class CrowdSettings(Section):
 class TrialSettings(Section):
     """The simulated trial's mission (§4.2)."""
 
+    long_term_planner: bool = setting(
+        True,
+        "Plan the mission with the long-term planner on the trial's terrain (the roadmap is "
+        "cached, `docs/bench.md`); false: AUTO drives straight legs in upload order.",
+    )
     min_waypoints_count: int = setting(5, "Fewest waypoints.", ge=1, le=1000, paper="§4.2")
     max_waypoints_count: int = setting(12, "Most waypoints.", ge=1, le=1000, paper="§4.2")
     waypoint_spacing_m: float = setting(

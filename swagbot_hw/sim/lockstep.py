@@ -51,17 +51,21 @@ from swagbot_hw.bench.can_plant import BmsEmulator, ModuleModel, WheelModuleEmul
 from swagbot_hw.bench.plant import Plant
 from swagbot_hw.bench.report_lines import outcome_lines
 from swagbot_hw.bench.world_plant import WorldPlant, add_world_plant
-from swagbot_hw.config import SwagbotConfig
+from swagbot_hw.config import SwagbotConfig, with_overrides
 from swagbot_hw.messages import (
     MODULE_NAMES,
     Mission,
+    MissionPlan,
+    PlanStatus,
     PointBatch,
     Twist,
     WheelCommand,
     WheelStatus,
 )
+from swagbot_hw.mission_planner import make_mission_planner
 from swagbot_hw.runtime.health import HealthRegistry
 from swagbot_hw.runtime.topics import TopicBus
+from swagbot_hw.sim.field_files import prepare_field
 from swagbot_hw.sim.terrain import Heightmap, TerrainMap
 from swagbot_hw.sim.worlds import WORLDS, WorldSpec
 
@@ -110,6 +114,8 @@ class LockstepSim:
     """The plant and the controller's algorithms on one virtual clock (module docstring)."""
 
     def __init__(self, config: SwagbotConfig, spec: WorldSpec, seed: int) -> None:
+        if spec.plan_long_term and spec.heightmap is not None:
+            config = with_overrides(config, prepare_field(config, spec.heightmap))
         self.config = config
         self.spec = spec
         self.clock = clock = VirtualClock()
@@ -125,9 +131,10 @@ class LockstepSim:
         )
         if spec.truth_waypoints_m is not None:
             self.world.set_mission(spec.truth_waypoints_m, spec.acceptance_m)
-        body.tracking = TrackingRecorder(
-            spec.course_m, config.control.cruise_speed_mps, end_margin_m=spec.end_margin_m
-        )
+        if not spec.plan_long_term:  # else against the planned route (`_control`)
+            body.tracking = TrackingRecorder(
+                spec.course_m, config.control.cruise_speed_mps, end_margin_m=spec.end_margin_m
+            )
         robot, energy = config.robot, config.planning.energy
         quarter = robot.mass_kg / len(MODULE_NAMES)
         self.modules = [
@@ -165,9 +172,20 @@ class LockstepSim:
         self.mission = bus.declare("mission", Mission, None)
         self.vehicle = SimpleVehicle()
         self.swerve = SwerveDrive.from_settings(config.can, config.safety.gate.max_wheel_speed_mps)
+        self.mission_planner = make_mission_planner(config, clock, inline=True)
         self.autopilot = Autopilot(
-            config, bus, health, self.vehicle, self.swerve, self.wheel_status, clock
+            config,
+            bus,
+            health,
+            self.vehicle,
+            self.swerve,
+            self.wheel_status,
+            clock,
+            mission_planner=self.mission_planner,
+            state_of_charge=lambda: self.bms.state_of_charge_ratio,
         )
+        self.plans = bus.get("mission_plan", MissionPlan) if self.mission_planner else None
+        self._route_sent: MissionPlan | None = None
         self.latch = StopLatch(clock)
         self.gate = CommandGate(config.safety.gate, self.latch)
         self.failsafe = make_failsafe(config, self.latch)
@@ -269,6 +287,11 @@ class LockstepSim:
 
     def _control(self, now: float) -> None:
         command = self.autopilot.step(now)
+        self.world.heading_for(self.vehicle.status().current_waypoint)
+        plan = self.plans.latest() if self.plans is not None else None
+        if plan is not None and plan is not self._route_sent and plan.status is PlanStatus.OK:
+            self._route_sent = plan
+            self.world.follow_route(plan.route_points_m())
         if command is None:  # HOLD: zero speed, steering held where it is
             command = WheelCommand.stopped(now, self.sent.steer_angles_rad(), "hold")
         self.request = command

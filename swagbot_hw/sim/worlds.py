@@ -51,6 +51,8 @@ class WorldSpec:
         truth_waypoints_m: the mission's waypoints for the report's `mission` and `metrics`
             (None: a course, measured by `tracking` only).
         acceptance_m: the truth's acceptance radius.
+        plan_long_term: the controller gets the terrain as its field and plans the mission
+            with the long-term planner (`swagbot_hw/sim/field_files.py`).
     """
 
     mission: Mission
@@ -60,6 +62,7 @@ class WorldSpec:
     crowd_bounds: FieldBounds | None = None
     truth_waypoints_m: npt.NDArray[np.float64] | None = None
     acceptance_m: float = COURSE_ACCEPTANCE_M
+    plan_long_term: bool = False
 
 
 def _origin(config: SwagbotConfig) -> tuple[float, float, float]:
@@ -191,6 +194,7 @@ def mission_world(config: SwagbotConfig, seed: int) -> WorldSpec:
         crowd_bounds=bounds,
         truth_waypoints_m=points,
         acceptance_m=trial.waypoint_accuracy_m,
+        plan_long_term=trial.long_term_planner,
     )
 
 

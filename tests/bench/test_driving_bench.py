@@ -230,14 +230,20 @@ def test_mission_on_pasture_reaches_its_first_waypoint_and_the_plant_keeps_up(
     assert world["terrain"]["max_slope_deg"] <= 6.0
     mission = report["mission"]
     assert 5 <= mission["waypoints"] <= 12
-    assert mission["reached"] >= 1  # ≈ 28 m away, behind the robot's start heading
+    # The long-term planner process planned it (order, clothoid legs, battery) and the robot
+    # drives that route: its true pose stays on it.
+    plan = report["planning"]["plans"][0]
+    assert report["planning"]["backend"] == "process"
+    assert plan["status"] == "ok" and sorted(plan["order"]) == list(range(mission["waypoints"]))
+    assert "mission fits the battery" in plan["battery"]
+    assert report["tracking"]["cross_track_m"]["rms"] < 0.5
+    assert mission["reached"] >= 1
     # The paper's power model over the time in motion: at least P_static the whole time, and
     # about 370 W at 1 m/s on the flat (≤ 6° slopes move it by less than ±60 %).
     assert 203.0 * mission["moving_s"] <= mission["energy_j"] <= 600.0 * mission["moving_s"]
     metrics = report["metrics"]
     assert metrics["windows"] >= 20
-    # Medians over 1 s windows; the first ~25 s are a slow turn back towards the first
-    # waypoint (behind the start heading), so they sit well below cruise.
+    # Medians over 1 s windows, below cruise: the clothoid legs curve towards their goal.
     assert 0.05 < metrics["velocity_to_goal_mps"] <= 1.1
     assert 100.0 < metrics["j_per_m_to_goal"] < 5000.0
     assert metrics["path_deviation_m"] is not None
@@ -265,3 +271,46 @@ def test_mission_with_a_crowd_starts_clear_and_never_touches_anyone(
     perception = report["perception"]
     assert perception["detector"]["frames"] > 20
     assert perception["fused_rotations"] > 20
+
+
+def test_planner_faults_stop_the_robot_with_named_reasons_and_it_resumes(
+    swagbot_cmd: list[str], tmp_path: Path
+) -> None:
+    report = run(
+        swagbot_cmd,
+        tmp_path,
+        "--scenario",
+        "mission",
+        "--duration",
+        "50",
+        "--set",
+        "sim.crowd.enabled=false",
+        "--set",
+        "planning.long_term.plan_timeout_s=5",
+        "--set",
+        "planning.long_term.plan_retry_s=2",
+        "--fault",
+        "planner_exception@10",
+        "--fault",
+        "planner_hang@26:60",
+        timeout_s=200,
+    )
+    planner = events_of(report, "watchdog:planner")
+    assert [e["action"] for e in planner] == ["trip", "clear", "trip", "clear"], planner
+    failed, hung = planner[0], planner[2]
+    assert "plan failed: RuntimeError: injected fault planner_exception" in failed["reason"]
+    assert 10.0 < failed["t_s"] < 11.5
+    assert "planner hung: no answer to plan request" in hung["reason"]
+    assert 31.0 < hung["t_s"] < 33.0  # plan_timeout_s after the request at 26 s
+    for trip in (failed, hung):
+        assert trip["time_to_zero_speed_s"] is not None and trip["time_to_zero_speed_s"] < 2.0
+    planning = report["planning"]
+    assert planning["restarts"] == 1 and planning["hangs_detected"] == 1
+    assert planning["failures"] == 1
+    statuses = [plan["status"] for plan in planning["plans"]]
+    assert statuses[0] == "ok" and "failed" in statuses and statuses[-1] == "ok"
+    texts = report["mavlink"]["gcs"]["statustexts"]
+    assert any(text.startswith("Mission plan failed") for text in texts)
+    # Both stops released once the planner answered again: the robot drove on after them.
+    assert report["mission"]["reached"] >= 1
+    assert report["body"]["distance_m"] > 15.0

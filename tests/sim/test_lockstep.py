@@ -49,7 +49,11 @@ def test_the_same_seed_gives_the_same_run() -> None:
         report["sim"].pop("wall_s")
         report["sim"].pop("speed_up")
         report["tracking"].pop("solve_time_ms")
+        report["planning"].pop("roadmap")  # built by the first run, loaded by the second
+        for plan in report["planning"]["plans"]:
+            plan.pop("elapsed_s")
     assert first == second
+    assert first["planning"]["plans"][0]["status"] == "ok"  # planned by the long-term planner
     assert first["world"]["crowd"]["agents"] > 0  # the crowd's randomised starts included
     other = sim("mission", 8.0, seed=5)
     assert other["body"] != first["body"]
@@ -61,7 +65,7 @@ def test_bench_and_sim_agree_on_the_metrics_for_the_same_seed(
     # Crowd off: agents that react to the robot make two runs diverge chaotically (a 5 ms
     # difference in a stop changes who goes first); the metrics of crowd runs agree only
     # statistically (docs/bench.md).
-    duration_s, seed = 40.0, 1
+    duration_s, seed = 35.0, 1
     bench_path = tmp_path / "bench.json"
     result = subprocess.run(
         [
@@ -92,8 +96,8 @@ def test_bench_and_sim_agree_on_the_metrics_for_the_same_seed(
     assert result.returncode == 0, result.stderr[-2000:]
     bench = json.loads(bench_path.read_text())
     simulated = sim("mission", duration_s, seed=seed, sets=NO_CROWD)
-    # The first waypoint is reached ≈ 22 s into the run, the second only after 75 s: the count
-    # is not on a knife's edge.
+    # The long-term planner's order starts with waypoint 1, reached ≈ 17 s into the run; the
+    # next only after ≈ 45 s: the count is not on a knife's edge.
     assert bench["mission"]["reached"] == simulated["mission"]["reached"] == 1, (
         bench["mission"],
         simulated["mission"],
@@ -102,7 +106,7 @@ def test_bench_and_sim_agree_on_the_metrics_for_the_same_seed(
     # The bench starts moving when its ground station has connected and started AUTO, the sim
     # at 1 s: compare the rates over each run's own time in motion.
     moving_b, moving_s = (r["mission"]["moving_s"] for r in (bench, simulated))
-    assert moving_b > 30.0 and moving_s > 30.0
+    assert moving_b > 25.0 and moving_s > 25.0
     for key in ("distance_m", "energy_j"):
         assert bench["mission"][key] / moving_b == pytest.approx(
             simulated["mission"][key] / moving_s, rel=0.05
