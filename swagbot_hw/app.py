@@ -376,6 +376,9 @@ class Controller:
             self.gate.update_settings(config.safety.gate)
         if key == "control.tracker" and self.autopilot is not None:
             self.autopilot.select_tracker(config.control.tracker)
+        planning = self.autopilot.planning if self.autopilot is not None else None
+        if key.startswith("planning.long_term.") and planning is not None:
+            planning.config = config  # read when the next mission arrives
         log.info("live setting changed: %s", key)
         return Decision.accept()
 

@@ -2,13 +2,30 @@
 
 from __future__ import annotations
 
+import os
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
 REPO = Path(__file__).resolve().parent.parent
 CONFIG_DIR = REPO / "config"
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _fresh_field_cache(tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
+    """The simulated fields' terrain and roadmap files (`swagbot_hw/sim/field_files.py`) are
+    built afresh in each test session, so the suite never rests on a cache an earlier run
+    left; an explicit SWAGBOT_CACHE_DIR is kept (a developer's faster reruns)."""
+    if os.environ.get("SWAGBOT_CACHE_DIR"):
+        yield
+        return
+    os.environ["SWAGBOT_CACHE_DIR"] = str(tmp_path_factory.mktemp("swagbot-cache"))
+    try:
+        yield
+    finally:
+        os.environ.pop("SWAGBOT_CACHE_DIR", None)
 
 
 @pytest.fixture

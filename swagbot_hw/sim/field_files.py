@@ -43,10 +43,26 @@ def _heightmap_digest(heightmap: Heightmap) -> str:
     return hasher.hexdigest()[:16]
 
 
+#: The code a roadmap is built by: a cached roadmap of an older builder is not reused.
+_BUILDER_MODULES = (
+    "planning.roadmap",
+    "planning.clothoid_edge",
+    "planning.terrain_model",
+    "swagbot_hw.sim.energy",
+)
+
+
 def _roadmap_digest(config: SwagbotConfig, terrain_digest: str) -> str:
     # Everything `Roadmap` checks or is built from: the robot, its modules, the roadmap
-    # settings and the energy model (a mismatch would only be refused and rebuilt).
+    # settings, the energy model (a mismatch would only be refused and rebuilt) and the
+    # builder's own source, which the roadmap file does not record.
+    import importlib.util
+
     hasher = hashlib.sha256(terrain_digest.encode())
+    for name in _BUILDER_MODULES:
+        spec = importlib.util.find_spec(name)
+        if spec is not None and spec.origin is not None:
+            hasher.update(Path(spec.origin).read_bytes())
     for section in (
         config.planning.roadmap,
         config.planning.energy,

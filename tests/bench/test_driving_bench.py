@@ -32,7 +32,9 @@ def test_pure_pursuit_drives_the_straight_through_a_tracker_failure_and_a_module
         "--scenario",
         "straight",
         "--duration",
-        "32",
+        # ≈ 29 s with both stops; the rest is margin for a cold first bench of a session (one
+        # fail-safe queue drop at start-up cost a 2 s stop in one CI run).
+        "36",
         "--fault",
         "tracker_failure@8:1",
         "--fault",
