@@ -13,7 +13,7 @@ Two backends share `solve`, the pure part:
   over 96 sources of a 120 000-node graph kept the interpreter for 63 ms in one call
   (measured here), and a mission query on a 2 ha roadmap takes 0.2–0.5 s, so a planner
   thread would stall the 100 Hz control loop and the safety thread for that long. The worker
-  runs at nice 10; a request it has not answered after `planning.long_term.plan_timeout_s`
+  runs at nice 5; a request it has not answered after `planning.long_term.plan_timeout_s`
   is a hung planner: the health item `planner` fails (the watchdog stops the robot), the
   process is killed and started again, and the requests it held are sent to the new one.
 - `InlineMissionPlanner`: answers in the caller's thread (the lock-step simulation, which
@@ -50,6 +50,10 @@ log = logging.getLogger(__name__)
 
 MissionEnd = Literal["last", "free"]
 
+#: The worker's nice: below the controller's SCHED_OTHER threads, but not so far that a busy
+#: neighbour starves it (nice 10 has a third of nice 5's CFS weight: beside the bench's plant
+#: on 2 cores a 2 s plan took over 10 s there, and the plan timeout restarted it in a loop).
+_WORKER_NICE = 5
 #: How long `close` waits for the worker to exit before killing it (s).
 _CLOSE_WAIT_S = 2.0
 
@@ -329,7 +333,7 @@ def _worker_main(conn: multiprocessing.connection.Connection, config: SwagbotCon
     """The planner process: load the field, prepare the roadmap, then answer requests until
     told to stop."""
     with contextlib.suppress(OSError):
-        os.nice(10)  # below every controller thread, even when they run SCHED_OTHER
+        os.nice(_WORKER_NICE)
     try:
         planner, line = prepare_planner(config, load_field(config))
     except Exception as error:  # reported to the controller, which shows it in health

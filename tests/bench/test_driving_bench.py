@@ -284,17 +284,15 @@ def test_planner_faults_stop_the_robot_with_named_reasons_and_it_resumes(
         "--scenario",
         "mission",
         "--duration",
-        "50",
+        "55",
         "--set",
         "sim.crowd.enabled=false",
-        "--set",
-        "planning.long_term.plan_timeout_s=5",
         "--set",
         "planning.long_term.plan_retry_s=2",
         "--fault",
         "planner_exception@10",
         "--fault",
-        "planner_hang@26:60",
+        "planner_hang@22:60",
         timeout_s=200,
     )
     planner = events_of(report, "watchdog:planner")
@@ -303,7 +301,7 @@ def test_planner_faults_stop_the_robot_with_named_reasons_and_it_resumes(
     assert "plan failed: RuntimeError: injected fault planner_exception" in failed["reason"]
     assert 10.0 < failed["t_s"] < 11.5
     assert "planner hung: no answer to plan request" in hung["reason"]
-    assert 31.0 < hung["t_s"] < 33.0  # plan_timeout_s after the request at 26 s
+    assert 32.0 < hung["t_s"] < 34.0  # plan_timeout_s (10 s) after the request at 22 s
     for trip in (failed, hung):
         assert trip["time_to_zero_speed_s"] is not None and trip["time_to_zero_speed_s"] < 2.0
     planning = report["planning"]
