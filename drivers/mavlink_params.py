@@ -70,6 +70,8 @@ SECTION_PREFIXES: dict[str, str] = {
     "planning.roadmap": "PRM",
     "planning.long_term": "LTP",
     "planning.local": "LOC",
+    "planning.local.mcts": "MCTS",
+    "planning.local.potential_field": "PF",
     "planning.mode_switcher": "MSW",
     "perception.ground": "GND",
     "perception.clustering": "CLU",

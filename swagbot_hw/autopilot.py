@@ -400,6 +400,15 @@ class Autopilot:
                     self._enter_segment(self._segment + 1, output.twist.stamp_s)
                     return
 
+    def can_replan(self) -> bool:
+        """Whether the robot drives a planned route that `request_replan` could replace."""
+        return (
+            self.planning is not None
+            and self._active
+            and self.pose.latest() is not None
+            and self._mission is not None
+        )
+
     def request_replan(self, now_s: float) -> int | None:
         """Plan the route again from the robot's pose through the rest of the sequence while
         it drives on (the bench's planner faults; replanning after new obstacles). Returns the

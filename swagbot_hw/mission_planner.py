@@ -13,9 +13,11 @@ Two backends share `solve`, the pure part:
   over 96 sources of a 120 000-node graph kept the interpreter for 63 ms in one call
   (measured here), and a mission query on a 2 ha roadmap takes 0.2–0.5 s, so a planner
   thread would stall the 100 Hz control loop and the safety thread for that long. The worker
-  runs at nice 5; a request it has not answered after `planning.long_term.plan_timeout_s`
-  is a hung planner: the health item `planner` fails (the watchdog stops the robot), the
-  process is killed and started again, and the requests it held are sent to the new one.
+  runs at nice 5; a request on which it has spent `planning.long_term.plan_timeout_s` of CPU
+  (read from /proc, so a worker starved by a busy machine is not taken for a hung one), or
+  `plan_wall_timeout_s` of wall time however little it ran (a deadlock), is a hung planner:
+  the health item `planner` fails (the watchdog stops the robot), the process is killed and
+  started again, and the requests it held are sent to the new one.
 - `InlineMissionPlanner`: answers in the caller's thread (the lock-step simulation, which
   has one thread and a virtual clock, and tests).
 
@@ -54,6 +56,8 @@ MissionEnd = Literal["last", "free"]
 #: neighbour starves it (nice 10 has a third of nice 5's CFS weight: beside the bench's plant
 #: on 2 cores a 2 s plan took over 10 s there, and the plan timeout restarted it in a loop).
 _WORKER_NICE = 5
+#: Kernel clock ticks per second, the unit of /proc/PID/stat's CPU times.
+_CLOCK_TICKS_HZ = float(os.sysconf("SC_CLK_TCK")) if hasattr(os, "sysconf") else 100.0
 #: How long `close` waits for the worker to exit before killing it (s).
 _CLOSE_WAIT_S = 2.0
 
@@ -329,6 +333,27 @@ class InlineMissionPlanner:
         return None
 
 
+def _spin(duration_s: float) -> None:
+    """The injected hang: a planner stuck in a loop, burning CPU as a real one would."""
+    end_s = time.monotonic() + duration_s
+    total = 0
+    while time.monotonic() < end_s:
+        for i in range(10_000):
+            total += i
+
+
+def _cpu_time_s(pid: int | None) -> float | None:
+    """CPU time (user + system) a process has used, from /proc (None where unreadable)."""
+    if pid is None:
+        return None
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return None
+    # After the command name: state is field 3, utime 14 and stime 15 (proc(5)).
+    return (int(fields[11]) + int(fields[12])) / _CLOCK_TICKS_HZ
+
+
 def _worker_main(conn: multiprocessing.connection.Connection, config: SwagbotConfig) -> None:
     """The planner process: load the field, prepare the roadmap, then answer requests until
     told to stop."""
@@ -356,7 +381,7 @@ def _worker_main(conn: multiprocessing.connection.Connection, config: SwagbotCon
         elif kind == "plan":
             request: PlanRequest = message[1]
             if hang_s > 0.0:
-                time.sleep(hang_s)
+                _spin(hang_s)
                 hang_s = 0.0
             if raise_next:
                 raise_next = False
@@ -382,7 +407,9 @@ class ProcessMissionPlanner:
         self.timeout_s = config.planning.long_term.plan_timeout_s
         self._context = multiprocessing.get_context("spawn")
         self._lock = threading.Lock()
-        self._pending: dict[int, tuple[PlanRequest, float]] = {}
+        # request id → (request, sent at (s), the worker's CPU time when it could start on it)
+        self._pending: dict[int, tuple[PlanRequest, float, float | None]] = {}
+        self._cpu_s: float | None = None  # the worker's CPU time at the last maintain()
         self._answers: list[MissionPlan] = []
         self._closed = False
         self._restarting = False
@@ -414,7 +441,7 @@ class ProcessMissionPlanner:
     def request(self, request: PlanRequest) -> None:
         with self._lock:
             self.requests += 1
-            self._pending[request.request_id] = (request, self.clock())
+            self._pending[request.request_id] = (request, self.clock(), None)
             self._send(("plan", request))
 
     def _send(self, message: tuple[Any, ...]) -> None:
@@ -475,18 +502,35 @@ class ProcessMissionPlanner:
             if self._recovering:
                 return "recovering", recovering
             return "preparing", f"preparing the roadmap ({now_s - self._started_s:.0f} s)"
-        for request, sent_s in tuple(self._pending.values()):
+        wall_limit_s = self.config.planning.long_term.plan_wall_timeout_s
+        for request, sent_s, cpu_start_s in tuple(self._pending.values()):
             waited_s = now_s - max(sent_s, ready_s)
-            if waited_s > self.timeout_s:
+            cpu_now_s = self._cpu_s
+            if cpu_start_s is not None and cpu_now_s is not None:
+                used_s = cpu_now_s - cpu_start_s
+                if used_s > self.timeout_s:
+                    return "hung", (
+                        f"planner hung: no answer to plan request {request.request_id} after "
+                        f"{used_s:.1f} s of CPU in {waited_s:.1f} s "
+                        f"(planning.long_term.plan_timeout_s {self.timeout_s:g} s)"
+                    )
+            elif waited_s > self.timeout_s:  # no CPU times here: wall time it is
                 return "hung", (
                     f"planner hung: no answer to plan request {request.request_id} after "
                     f"{waited_s:.1f} s (planning.long_term.plan_timeout_s {self.timeout_s:g} s)"
+                )
+            if waited_s > wall_limit_s:
+                return "hung", (
+                    f"planner hung: no answer to plan request {request.request_id} after "
+                    f"{waited_s:.1f} s (planning.long_term.plan_wall_timeout_s "
+                    f"{wall_limit_s:g} s)"
                 )
         if self._recovering:
             return "recovering", recovering
         return "ok", "ready"
 
     def maintain(self, now_s: float) -> tuple[bool, str]:
+        self._sample_cpu()
         kind, detail = self._state(now_s)
         if kind not in ("hung", "dead"):  # a worker that could not prepare stays failed
             return kind in ("ok", "closed", "preparing"), detail
@@ -495,6 +539,17 @@ class ProcessMissionPlanner:
                 self.hangs_detected += 1
             self._restart(detail)
         return False, f"{detail}: restarted"
+
+    def _sample_cpu(self) -> None:
+        # A worker that is slow because it is starved is not hung: its requests are timed in
+        # the CPU it got. Sampled here, in the supervisor, so the watchdog's check reads none.
+        process = self._process
+        self._cpu_s = _cpu_time_s(process.pid if process.is_alive() else None)
+        if self._cpu_s is None or self._ready_s is None:
+            return
+        for key, (request, sent_s, cpu_start_s) in tuple(self._pending.items()):
+            if cpu_start_s is None:
+                self._pending[key] = (request, sent_s, self._cpu_s)
 
     def _restart(self, why: str) -> None:
         log.error("%s: restarting the planner process", why)
@@ -508,10 +563,10 @@ class ProcessMissionPlanner:
             self._start_worker()
         finally:
             self._restarting = False
-        for request, _sent_s in self._pending.values():
-            self._send(("plan", request))
         now = self.clock()
-        self._pending = {key: (request, now) for key, (request, _) in self._pending.items()}
+        self._pending = {key: (entry[0], now, None) for key, entry in self._pending.items()}
+        for request, _sent_s, _cpu in self._pending.values():
+            self._send(("plan", request))
 
     def inject_hang(self, duration_s: float) -> None:
         with self._lock:

@@ -5,6 +5,8 @@ sequence (docs/planning-mission.md)."""
 
 from __future__ import annotations
 
+import os
+import signal
 import time
 from pathlib import Path
 from typing import Any
@@ -239,24 +241,48 @@ def test_the_planner_process_answers_and_a_hang_is_detected_and_restarted(
 ) -> None:
     config = field_config(tmp_path, plan_timeout_s=1.0)
     backend = ProcessMissionPlanner(config, time.monotonic)
+    answers: list[MissionPlan] = []
+    details: list[str] = []
+
+    def answered() -> bool:
+        backend.maintain(time.monotonic())
+        answers.extend(backend.poll())
+        return bool(answers)
+
+    def hung() -> bool:
+        ok, detail = backend.maintain(time.monotonic())  # the supervisor's health item
+        details.append(detail)
+        return not ok
+
     try:
-        answers: list[MissionPlan] = []
         backend.request(request(1))
-        assert wait_for(lambda: answers.extend(backend.poll()) or answers, 120.0)
+        assert wait_for(answered, 120.0)
         assert answers[0].status is PlanStatus.OK and answers[0].request_id == 1
         assert backend.check(time.monotonic()) == (True, "ready")
         assert (tmp_path / "roadmap.npz").is_file()  # built once, kept for the next start
-        backend.inject_hang(60.0)
+        # Starved is not hung: a stopped worker uses no CPU, so 3 s without an answer (3×
+        # the timeout) is only slow; it answers once it runs again.
+        os.kill(backend._process.pid, signal.SIGSTOP)
         backend.request(request(2))
-        assert wait_for(lambda: not backend.check(time.monotonic())[0], 10.0)
-        ok, detail = backend.check(time.monotonic())
-        assert not ok and "planner hung: no answer to plan request 2" in detail
-        ok, detail = backend.maintain(time.monotonic())  # the supervisor's item restarts it
-        assert not ok and detail.endswith("restarted") and backend.restarts == 1
+        deadline = time.monotonic() + 3.0
+        while time.monotonic() < deadline:
+            assert backend.maintain(time.monotonic())[0]
+            time.sleep(0.1)
+        os.kill(backend._process.pid, signal.SIGCONT)
+        answers.clear()
+        assert wait_for(answered, 60.0) and answers[0].request_id == 2
+        assert backend.restarts == 0
+        # A worker spinning on a request is hung after 1 s of its CPU: killed and restarted.
+        backend.inject_hang(60.0)
+        backend.request(request(3))
+        assert wait_for(hung, 20.0)
+        assert "planner hung: no answer to plan request 3" in details[-1]
+        assert "of CPU" in details[-1] and details[-1].endswith("restarted")
+        assert backend.restarts == 1
         # The new process loads the saved roadmap and answers the request it was handed.
         answers.clear()
-        assert wait_for(lambda: answers.extend(backend.poll()) or answers, 120.0)
-        assert answers[0].request_id == 2 and answers[0].status is PlanStatus.OK
+        assert wait_for(answered, 120.0)
+        assert answers[0].request_id == 3 and answers[0].status is PlanStatus.OK
         assert backend.check(time.monotonic())[0]
         assert "roadmap " in backend.ready_line and "built" not in backend.ready_line
     finally:

@@ -132,13 +132,21 @@ def _planning(controller: Any, fault: str) -> Any:
 def _planner_fault(fault: str, inject: Any) -> Any:
     def install(controller: Any, request: FaultRequest, t0_s: float) -> None:
         autopilot = _planning(controller, fault)
+        fired = False
 
-        def act() -> None:
+        def hook() -> None:
+            # At T, or once the robot drives a planned route if it does not yet: a replan
+            # is only asked of a robot on its way.
+            nonlocal fired
+            now = controller.clock()
+            if fired or now - t0_s < request.at_s or not autopilot.can_replan():
+                return
+            fired = True
             inject(autopilot.planning.backend, request)
-            asked = autopilot.request_replan(controller.clock())
-            log.warning("fault %s: replan request %s", fault, asked)
+            asked = autopilot.request_replan(now)
+            log.warning("fault %s at %.1f s: replan request %s", fault, now - t0_s, asked)
 
-        _hook_at(controller, "control", request, t0_s, act)
+        controller.tasks["control"].pre_step_hooks.append(hook)
 
     return install
 
@@ -146,10 +154,12 @@ def _planner_fault(fault: str, inject: Any) -> Any:
 register_fault(
     FaultSpec(
         "planner_hang",
-        "At T the long-term planner is asked for the route from the robot's pose (as after a "
-        "new obstacle) and its process stops answering for D seconds (default 60).",
+        "At T (or once the robot drives its planned route) the long-term planner is asked "
+        "for the route from the robot's pose, as after a new obstacle, and its process spins "
+        "on it for D seconds (default 60), as a planner stuck in a loop would.",
         "The robot drives on while the request is pending; after "
-        "planning.long_term.plan_timeout_s the watchdog stops it (source watchdog:planner, "
+        "planning.long_term.plan_timeout_s of the planner's CPU the watchdog stops it "
+        "(source watchdog:planner, "
         "'planner hung: no answer to plan request N'), the supervisor kills and restarts the "
         "planner process and sends the request again; once answered and healthy for "
         "watchdog recover time the robot resumes on the new route.",
@@ -163,8 +173,8 @@ register_fault(
 register_fault(
     FaultSpec(
         "planner_exception",
-        "At T the long-term planner is asked for the route from the robot's pose and raises "
-        "an exception on it.",
+        "At T (or once the robot drives its planned route) the long-term planner is asked "
+        "for the route from the robot's pose and raises an exception on it.",
         "The failed plan is announced (STATUSTEXT 'Mission plan failed'); the watchdog stops "
         "the robot (source watchdog:planner, 'plan failed: RuntimeError: …'); the request is "
         "retried after planning.long_term.plan_retry_s, and once it succeeds and the item "

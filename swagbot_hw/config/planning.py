@@ -5,6 +5,9 @@ from __future__ import annotations
 from typing import Literal
 
 from swagbot_hw.config.fields import Section, setting
+from swagbot_hw.config.mcts import MctsSettings
+from swagbot_hw.config.potential_field import PotentialFieldSettings
+from swagbot_hw.errors import ConfigProblem
 
 
 class EnergySettings(Section):
@@ -136,11 +139,19 @@ class LongTermSettings(Section):
     )
     plan_timeout_s: float = setting(
         10.0,
-        "A plan request the planner process has not answered after this long (from when it "
-        "was asked, or from when the roadmap was ready if later) is a hung planner: the "
-        "watchdog stops the robot and the process is restarted.",
+        "A plan request on which the planner process has spent this much CPU time without "
+        "answering is a hung planner (a loop): the watchdog stops the robot and the process "
+        "is restarted. CPU, not wall time: a process starved by a busy machine is slow, not "
+        "hung (wall time where /proc is not readable).",
         gt=0.0,
         le=600.0,
+    )
+    plan_wall_timeout_s: float = setting(
+        60.0,
+        "A plan request not answered after this long however little CPU the process got (a "
+        "deadlock, a stopped process) is a hung planner too.",
+        gt=0.0,
+        le=3600.0,
     )
     plan_retry_s: float = setting(
         5.0,
@@ -209,10 +220,17 @@ class LocalPlannerSettings(Section):
         "Whether plans may reverse (into the sensors' blind spot).",
         paper="§4.3",
     )
+    mcts: MctsSettings = setting(
+        MctsSettings(), "MCTS with single-step simulation (planning/local/mcts.py)."
+    )
+    potential_field: PotentialFieldSettings = setting(
+        PotentialFieldSettings(), "Potential-field planner (planning/local/potential_field.py)."
+    )
 
 
 class ModeSwitcherSettings(Section):
-    """The hierarchical mode switcher (§3.4, Alg. 4): dynamic-planning area and latch."""
+    """The hierarchical mode switcher (§3.4, Alg. 4, `docs/mode-switcher.md`): dynamic-planning
+    area, latch, slow-down over the planning delay, weeding at waypoints, planner policy."""
 
     semicircle_radius_m: float = setting(
         4.0,
@@ -257,6 +275,73 @@ class ModeSwitcherSettings(Section):
         le=2.0,
         paper="§3.4",
     )
+    delay_speed_ratio: float = setting(
+        0.5,
+        "When dynamic planning engages, the reference speed ramps down to this share of "
+        "itself over planning_delay_s, along the current path, until the first plan arrives.",
+        ge=0.0,
+        le=1.0,
+    )
+    plan_timeout_s: float = setting(
+        1.0,
+        "In dynamic mode, no new local plan for this long stops the robot (a silent "
+        "planner), until one arrives.",
+        gt=0.0,
+        le=10.0,
+    )
+    standstill_speed_mps: float = setting(
+        0.05,
+        "At a waypoint the weeder is asked to work only once the robot is slower than this.",
+        gt=0.0,
+        le=0.5,
+    )
+    weeder_timeout_s: float = setting(
+        30.0,
+        "A weeder that has not reported done this long after it was asked is a problem "
+        "(weeder_timeout_action).",
+        gt=0.0,
+        le=600.0,
+    )
+    weeder_timeout_action: Literal["stop", "skip"] = setting(
+        "stop",
+        "After a weeder timeout or fault: 'stop' holds the robot with the problem named until "
+        "the operator clears it; 'skip' raises the tool, reports it and drives on.",
+    )
+    policy_healthy_energy_margin_ratio: float = setting(
+        0.25,
+        "Planner policy: MCTS-GRNN while the usable energy (above the reserve) exceeds the "
+        "mission's remaining estimate by at least this share of it.",
+        ge=0.0,
+        le=10.0,
+    )
+    policy_short_time_margin_ratio: float = setting(
+        0.1,
+        "Planner policy: with a tight energy margin, MCTS-GRNN (faster) rather than the "
+        "potential field when the remaining time exceeds the estimate by less than this share.",
+        ge=0.0,
+        le=10.0,
+    )
+    policy_dense_crowd_count: int = setting(
+        2,
+        "Planner policy: this many agents within metrics.agents_radius_m (8 m) is a crowd, "
+        "where MCTS-GRNN is both the fastest and the most frugal planner (§5.2).",
+        ge=1,
+        le=1000,
+    )
+
+    def cross_check(self, path: str) -> list[ConfigProblem]:
+        """The plan timeout must leave the planner its known delay."""
+        if self.plan_timeout_s > self.planning_delay_s:
+            return []
+        return [
+            ConfigProblem(
+                f"{path}.plan_timeout_s",
+                f"{self.plan_timeout_s:g}",
+                "not longer than the planner's known delay: the robot would stop before the "
+                "first plan could arrive",
+                f"plan_timeout_s > planning_delay_s = {self.planning_delay_s:g}",
+            )
+        ]
 
 
 class FieldSettings(Section):

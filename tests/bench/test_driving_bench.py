@@ -284,24 +284,27 @@ def test_planner_faults_stop_the_robot_with_named_reasons_and_it_resumes(
         "--scenario",
         "mission",
         "--duration",
-        "55",
+        "60",
         "--set",
         "sim.crowd.enabled=false",
         "--set",
         "planning.long_term.plan_retry_s=2",
+        "--set",
+        "planning.long_term.plan_timeout_s=5",
         "--fault",
         "planner_exception@10",
         "--fault",
-        "planner_hang@22:60",
+        "planner_hang@26:60",
         timeout_s=200,
     )
     planner = events_of(report, "watchdog:planner")
     assert [e["action"] for e in planner] == ["trip", "clear", "trip", "clear"], planner
     failed, hung = planner[0], planner[2]
     assert "plan failed: RuntimeError: injected fault planner_exception" in failed["reason"]
-    assert 10.0 < failed["t_s"] < 11.5
+    assert failed["t_s"] > 10.0  # at 10 s, or once the mission plan made the robot drive
     assert "planner hung: no answer to plan request" in hung["reason"]
-    assert 32.0 < hung["t_s"] < 34.0  # plan_timeout_s (10 s) after the request at 22 s
+    assert "of CPU" in hung["reason"]
+    assert hung["t_s"] > 31.0  # 5 s of the worker's CPU after the request at 26 s at least
     for trip in (failed, hung):
         assert trip["time_to_zero_speed_s"] is not None and trip["time_to_zero_speed_s"] < 2.0
     planning = report["planning"]
