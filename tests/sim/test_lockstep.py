@@ -119,7 +119,9 @@ def test_bench_and_sim_agree_on_the_metrics_for_the_same_seed(
     # pooled energy per metre and the upper quartiles instead.
     b, s = (r["metrics"]["by_agents_in_vicinity"][0] for r in (bench, simulated))
     assert b["agents_in_vicinity_count"] == s["agents_in_vicinity_count"] == 0
-    assert b["windows"] == pytest.approx(s["windows"], abs=3)
+    # Windows count from the first motion: the bench's starts later (its planner process
+    # answers in seconds of wall time, the sim's in none of its virtual time).
+    assert b["windows"] == pytest.approx(s["windows"] * moving_b / moving_s, abs=3)
     assert b["pooled_j_per_m_to_goal"] == pytest.approx(s["pooled_j_per_m_to_goal"], rel=0.1)
     assert b["velocity_to_goal_mps"]["q3"] == pytest.approx(
         s["velocity_to_goal_mps"]["q3"], rel=0.05
