@@ -312,8 +312,8 @@ def test_planner_faults_stop_the_robot_with_named_reasons_and_it_resumes(
     assert planning["failures"] == 1
     statuses = [plan["status"] for plan in planning["plans"]]
     assert statuses[0] == "ok" and "failed" in statuses and statuses[-1] == "ok"
-    texts = report["mavlink"]["gcs"]["statustexts"]
-    assert any(text.startswith("Mission plan failed") for text in texts)
+    # (The STATUSTEXT "Mission plan failed: …" is checked in tests/test_mission_planning.py:
+    # the bench GCS keeps only its last 20 texts, and the stops' texts come after it.)
     # Both stops released once the planner answered again: the robot drove on after them.
     assert report["mission"]["reached"] >= 1
     assert report["body"]["distance_m"] > 15.0
