@@ -7,18 +7,17 @@ trackers are only ever touched by one thread:
    the last tick (in stamp order) into the localiser, publishes `pose`;
 2. **reference path**: when AUTO starts (or a new mission arrives), the route
    (`swagbot_hw/mission_route.py`): with a long-term planner (`planning.field.terrain_file`)
-   the planned legs in the planned order, each a segment that ends at its waypoint; without
-   one, ArduPilot Rover's straight legs between the remaining waypoints in upload order.
+   the planned legs joined, in the planned order; without one, ArduPilot Rover's straight
+   legs between the remaining waypoints in upload order.
    A new mission is planned as soon as it arrives, in every mode, so a refusal reaches the
    operator before AUTO (docs/planning-mission.md);
 3. **tracker**: `control.tracker` (pure pursuit or RHEC, switchable at runtime) turns pose and
    path into a body twist; the twist goes through swerve kinematics into `wheel_cmd_request`
    — the command gate still decides what reaches the wheels;
 4. **progress**: a waypoint counts as reached when the robot is within its acceptance radius or
-   has passed it along the path (or the tracker stops at its segment's end); the mission's
-   last one when the tracker reports the goal reached. The vehicle state moves on in the
-   mission's sequence (MISSION_CURRENT / ITEM_REACHED go out through the link), and the
-   mission ends in HOLD.
+   has passed it along the path; the route's last one when the tracker reports the goal
+   reached. The vehicle state moves on in the mission's sequence (MISSION_CURRENT /
+   ITEM_REACHED go out through the link), and the mission ends in HOLD.
 
 Outside AUTO it only localises. Health: `localisation` (ok / degraded / lost) and `tracker`
 checks feed the watchdog (`docs/safety.md`).
@@ -163,8 +162,7 @@ class Autopilot:
         self._lock = threading.Lock()
         self._path: Path | None = None
         self._geometry: PathGeometry | None = None
-        self._segments: list[Segment] = []
-        self._segment = 0
+        self.stale_routes = 0
         self._waypoints_s: tuple[Target, ...] = ()
         self._mission: Mission | None = None
         self._notify = notify or (lambda text, level: log.info("%s", text))
@@ -276,7 +274,16 @@ class Autopilot:
                 return waiting
         elif self.planning is not None:
             replanned = self.planning.fresh_route()
-            if replanned is not None:
+            if replanned is not None and replanned.order[:1] not in ((), (current,)):
+                # Asked before the robot reached the waypoint it starts with: driving it
+                # would take the robot back. The route in use stays; counted.
+                self.stale_routes += 1
+                log.info(
+                    "replanned route from waypoint %d dropped: now at %d",
+                    replanned.order[0],
+                    current,
+                )
+            elif replanned is not None:
                 waiting = self._take_route(mission, replanned, now_s)
                 if waiting is not None:
                     return waiting
@@ -301,7 +308,7 @@ class Autopilot:
         self._active = False
         try:
             if self.planning is None:
-                segments = straight_route(
+                route = straight_route(
                     mission,
                     pose,
                     current,
@@ -309,7 +316,7 @@ class Autopilot:
                     self.config.control.cruise_speed_mps,
                     now_s,
                 )
-                self._use_route(mission, segments, current, now_s)
+                self._use_route(mission, route, current, now_s)
                 return None
             sequence = self.vehicle.sequence()
             if current not in sequence:
@@ -332,11 +339,11 @@ class Autopilot:
             self._hold(f"route refused: {plan.reason}")
             return zero_output(now_s, TrackerStatus.NO_PATH, f"route refused: {plan.reason}")
         try:
-            segments = planned_route(plan, mission, self.config.control.cruise_speed_mps, now_s)
+            route = planned_route(plan, mission, self.config.control.cruise_speed_mps, now_s)
         except ValueError as error:
             self._active = False
             return zero_output(now_s, TrackerStatus.FAILED, f"no path: {error}")
-        self._use_route(mission, segments, plan.order[0], now_s)
+        self._use_route(mission, route, plan.order[0], now_s)
         return None
 
     def _hold(self, reason: str) -> None:
@@ -345,60 +352,46 @@ class Autopilot:
             self.vehicle.request_mode(ModeRequest(Mode.HOLD, "long-term planner"))
             self._notify(f"AUTO stopped: {reason}", "error")
 
-    def _use_route(
-        self, mission: Mission, segments: list[Segment], current: int, now_s: float
-    ) -> None:
-        self._segments, self._mission = segments, mission
-        self._active = True
+    def _use_route(self, mission: Mission, route: Segment, current: int, now_s: float) -> None:
+        path = dataclasses.replace(route.path, stamp_s=now_s)
+        self._mission, self._active = mission, True
+        self._path, self._geometry = path, route.geometry
+        self._waypoints_s = route.targets
+        self._s_hint = 0.0  # a route starts at the robot (or at its first waypoint)
         self.paths_built += 1
-        self._enter_segment(0, now_s)
-        total_m = sum(segment.geometry.length_m for segment in segments)
-        log.info(
-            "AUTO: %d segment(s), %.1f m, from waypoint %d at %.2f m/s",
-            len(segments),
-            total_m,
-            current,
-            segments[0].path.speed_mps,
-        )
-
-    def _enter_segment(self, index: int, now_s: float) -> None:
-        segment = self._segments[index]
-        path = dataclasses.replace(segment.path, stamp_s=now_s)
-        self._segment = index
-        self._path, self._geometry = path, segment.geometry
-        self._waypoints_s = segment.targets
-        self._s_hint = 0.0  # a segment starts at the robot (or at its previous waypoint)
         with self._lock:
             self.trackers[self.tracker_name].reset()
         self.reference_path.publish(path)
+        log.info(
+            "AUTO: path of %d points, %.1f m, from waypoint %d at %.2f m/s",
+            route.geometry.points_m.shape[0],
+            route.geometry.length_m,
+            current,
+            path.speed_mps,
+        )
 
     def _progress(self, pose: Pose, output: TrackerOutput) -> None:
         assert self._geometry is not None
         projection = self._geometry.project(pose.x_m, pose.y_m, self._s_hint, window_m=6.0)
         self._s_hint = projection.s_m
         current = self.vehicle.status().current_waypoint or 0
-        final_segment = self._segment == len(self._segments) - 1
-        for position, target in enumerate(self._waypoints_s):
+        last = self._waypoints_s[-1].index if self._waypoints_s else -1
+        for target in self._waypoints_s:
             if target.index != current:
                 continue
-            segment_end = position == len(self._waypoints_s) - 1
-            if segment_end and final_segment:
+            if target.index == last:
                 reached = output.status is TrackerStatus.GOAL_REACHED
             else:
                 x, y = target.xy_m
                 near = math.hypot(x - pose.x_m, y - pose.y_m) <= target.radius_m
-                stopped = segment_end and output.status is TrackerStatus.GOAL_REACHED
-                reached = near or stopped or projection.s_m >= target.s_m
+                reached = near or projection.s_m >= target.s_m
             if reached:  # the GCS sees each one as MISSION_ITEM_REACHED
-                if segment_end and final_segment:
+                if target.index == last:
                     log.info("waypoint %d reached: mission complete", target.index)
                 else:
                     log.debug("waypoint %d reached", target.index)
                 self.vehicle.waypoint_reached(target.index)
                 current = self.vehicle.status().current_waypoint or 0
-                if segment_end and not final_segment:
-                    self._enter_segment(self._segment + 1, output.twist.stamp_s)
-                    return
 
     def can_replan(self) -> bool:
         """Whether the robot drives a planned route that `request_replan` could replace."""
@@ -523,6 +516,7 @@ class Autopilot:
                 "solve_time_ms": solve,
                 "fallbacks": dict(self.fallback_notes),
                 "paths_built": self.paths_built,
+                "stale_routes_dropped": self.stale_routes,
                 **({"solver": solver} if solver is not None else {}),
             },
             "localisation": self.localiser.counters(),

@@ -1,11 +1,9 @@
 """What AUTO drives: a mission as segments of reference path, and the planner's side of it.
 
-A route is a list of `Segment`s, each a reference path with the waypoints (`Target`s) it
-leads to. Without a long-term planner the route is one segment: straight legs through the
-remaining waypoints in upload order (ArduPilot Rover's). With one, the planned legs joined
-(`planned_route`, which says why one path and not one per leg). Several segments are
-supported by the autopilot's progress (the next entered when the last target of one is
-reached) for routes that need a stop between them.
+A route (`Segment`) is a reference path with the waypoints (`Target`s) it leads to. Without
+a long-term planner: straight legs through the remaining waypoints in upload order
+(ArduPilot Rover's). With one: the planned legs joined (`planned_route`, which says why one
+path and not one per leg).
 
 `MissionPlanning` is the autopilot's conversation with the planner backend
 (`swagbot_hw/mission_planner.py`), run in the control thread once per tick:
@@ -33,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from control.localisation import LocalisationError
 from control.tracker import PathGeometry
 from swagbot_hw.config import SwagbotConfig
 from swagbot_hw.messages import Mission, MissionPlan, Path, PlanStatus, Pose
@@ -70,7 +69,7 @@ class Segment:
 
 def straight_route(
     mission: Mission, pose: Pose, current: int, to_local: ToLocal, speed_mps: float, now_s: float
-) -> list[Segment]:
+) -> Segment:
     """One segment of straight legs from the robot through waypoints `current`… in upload
     order (from the first of them when the robot already stands there).
 
@@ -96,12 +95,10 @@ def straight_route(
     targets = tuple(
         Target(index, geometry.project(*xy).s_m, radius, xy) for index, xy, radius in targets_xy
     )
-    return [Segment(Path(now_s, geometry.points_m, speed_mps, source="mission"), geometry, targets)]
+    return Segment(Path(now_s, geometry.points_m, speed_mps, source="mission"), geometry, targets)
 
 
-def planned_route(
-    plan: MissionPlan, mission: Mission, speed_mps: float, now_s: float
-) -> list[Segment]:
+def planned_route(plan: MissionPlan, mission: Mission, speed_mps: float, now_s: float) -> Segment:
     """The planned legs joined into one segment, each leg's waypoint a target at its end.
 
     One path, not a segment per leg: a leg may leave its waypoint at another heading than
@@ -128,7 +125,7 @@ def planned_route(
         radius = mission.waypoints[leg.to_index].acceptance_radius_m
         targets.append(Target(leg.to_index, min(s_m, geometry.length_m), radius, end))
     path = Path(now_s, geometry.points_m, speed_mps, source="long_term")
-    return [Segment(path, geometry, tuple(targets))]
+    return Segment(path, geometry, tuple(targets))
 
 
 class MissionPlanning:
@@ -185,7 +182,7 @@ class MissionPlanning:
                     to_local(w.latitude_deg, w.longitude_deg, w.altitude_m)[:2]
                     for w in mission.waypoints
                 ]
-            except Exception as error:  # no origin yet: wait for the first fix
+            except LocalisationError as error:  # no origin yet: wait for the first fix
                 log.debug("mission plan waits: %s", error)
             else:
                 settings = self.config.planning.long_term
@@ -263,7 +260,11 @@ class MissionPlanning:
         if upload:
             self._upload = answer
             if answer.status is PlanStatus.OK:
-                self.set_order(answer.order)
+                try:
+                    self.set_order(answer.order)
+                except ValueError as error:  # the vehicle already holds a newer mission
+                    log.warning("mission plan %d not applied: %s", answer.request_id, error)
+                    return
                 order = ", ".join(str(i) for i in answer.order)
                 self.notify(
                     f"Mission planned: order {order}; {answer.length_m:.0f} m, "

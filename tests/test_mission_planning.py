@@ -116,7 +116,7 @@ def test_a_new_mission_is_planned_at_once_and_its_order_set(tmp_path: Path) -> N
     assert planning.refusal() is None
     assert planning.check(1.0)[0]
     # The route is one path through every waypoint, each a target at its leg's end.
-    (segment,) = planned_route(answer, mission, 1.0, 1.0)
+    segment = planned_route(answer, mission, 1.0, 1.0)
     assert [t.index for t in segment.targets] == list(answer.order)
     ends = [
         np.hypot(t.xy_m[0] - GOALS[t.index][0], t.xy_m[1] - GOALS[t.index][1])
@@ -288,3 +288,24 @@ def test_the_planner_process_answers_and_a_hang_is_detected_and_restarted(
     finally:
         backend.close()
     assert not backend._process.is_alive()
+
+
+def test_a_plan_for_a_mission_the_vehicle_no_longer_holds_is_not_applied(tmp_path: Path) -> None:
+    # The link thread replaces the vehicle's mission just before the control thread takes
+    # the old mission's plan: the order no longer fits, and must not kill the control task.
+    config = field_config(tmp_path)
+    backend = make_mission_planner(config, lambda: 0.0, inline=True)
+    assert backend is not None
+    vehicle = SimpleVehicle()
+    vehicle.mission_changed(mission_of(GOALS[:2]))  # the newer, two-item mission
+    planning = MissionPlanning(
+        config,
+        backend,
+        TopicBus().declare("mission_plan", MissionPlan, None),
+        lambda: 0.9,
+        lambda text, level: None,
+        vehicle.set_sequence,
+    )
+    planning.tick(mission_of(GOALS), pose(5.0, 5.0), local, 1.0)  # the older, three items
+    assert planning.answers[-1].status is PlanStatus.OK
+    assert vehicle.sequence() == (0, 1)  # untouched
