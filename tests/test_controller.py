@@ -172,10 +172,18 @@ def test_effective_config_is_logged_once(swagbot_cmd: list[str]) -> None:
         stderr=subprocess.PIPE,
         text=True,
     )
-    time.sleep(3.0)
-    process.send_signal(signal.SIGINT)
+    assert process.stderr is not None
+    seen: list[str] = []
+    started = time.monotonic()
     try:
-        stderr = process.communicate(timeout=30)[1]  # a loaded machine shuts down slowly
+        # Wait for the start, not a fixed time: a loaded CI machine takes seconds to import.
+        for line in process.stderr:
+            seen.append(line)
+            if "controller started" in line:
+                break
+            assert time.monotonic() - started < 60, "controller did not start"
+        process.send_signal(signal.SIGINT)
+        stderr = "".join(seen) + process.communicate(timeout=30)[1]
     finally:
         if process.poll() is None:
             process.kill()

@@ -8,6 +8,8 @@ from pathlib import Path
 
 import pytest
 
+from swagbot_hw.cli import main as cli_main
+
 from ..conftest import CONFIG_DIR
 
 
@@ -106,10 +108,18 @@ def test_control_exception_fails_the_run(swagbot_cmd: list[str], tmp_path: Path)
         (["--set", "loops.control.rate_hz=-1"], "loops.control.rate_hz: -1 — out of range"),
     ],
 )
-def test_bad_arguments_exit_2(swagbot_cmd: list[str], args: list[str], message: str) -> None:
-    result = bench(swagbot_cmd, *args, timeout_s=30)
-    assert result.returncode == 2
-    assert message in result.stderr
+def test_bad_arguments_exit_2(
+    args: list[str], message: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # In this process: the console script's exit code is `main`'s return value (a process per
+    # case spent seconds importing; test_list_faults_and_scenarios runs the real entry point).
+    code: int | str | None
+    try:
+        code = cli_main(["bench", "--config", str(CONFIG_DIR / "bench.toml"), *args])
+    except SystemExit as stop:  # argparse's own refusals
+        code = stop.code
+    assert code == 2
+    assert message in capsys.readouterr().err
 
 
 def test_list_faults_and_scenarios(swagbot_cmd: list[str]) -> None:
@@ -222,7 +232,9 @@ def test_silent_wheel_module_trips_the_watchdog_and_recovers(
     assert not any(e["source"] == "watchdog:estop" and e["t_s"] > 0.5 for e in events)
 
 
-def test_record_writes_what_crossed_the_wires(swagbot_cmd: list[str], tmp_path: Path) -> None:
+def test_record_writes_what_crossed_the_wires(
+    swagbot_cmd: list[str], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     record = tmp_path / "rec"
     result = bench(swagbot_cmd, "--scenario", "static", "--duration", "3", "--record", str(record))
     assert result.returncode == 0, result.stderr
@@ -234,15 +246,10 @@ def test_record_writes_what_crossed_the_wires(swagbot_cmd: list[str], tmp_path: 
         ("anpp", "imu.anpp"),
         ("can", "can.log"),
     ):
-        decoded = subprocess.run(
-            [*swagbot_cmd, "decode", kind, str(record / name)],
-            capture_output=True,
-            text=True,
-            timeout=60,
-            check=False,
-        )
-        assert decoded.returncode == 0, (kind, decoded.stderr)
-        assert len(decoded.stdout.splitlines()) > 2, kind
+        code = cli_main(["decode", kind, str(record / name)])  # `swagbot decode`, in-process
+        decoded = capsys.readouterr()
+        assert code == 0, (kind, decoded.err)
+        assert len(decoded.out.splitlines()) > 2, kind
     from pymavlink import mavutil
 
     tlog = mavutil.mavlink_connection(str(record / "mavlink.tlog"))

@@ -215,18 +215,9 @@ def test_crowd_scenario_the_lidar_sees_the_crowd_and_the_failsafe_keeps_people_c
 
 
 def test_mission_on_pasture_reaches_its_first_waypoint_and_the_plant_keeps_up(
-    swagbot_cmd: list[str], tmp_path: Path
+    quiet_mission_bench: Any,
 ) -> None:
-    report = run(
-        swagbot_cmd,
-        tmp_path,
-        "--scenario",
-        "mission",
-        "--duration",
-        "55",
-        "--set",
-        "sim.crowd.enabled=false",
-    )
+    report = quiet_mission_bench  # 40 s, no crowd, no camera (tests/conftest.py)
     world = report["world"]
     assert 0.0 < world["terrain"]["relief_m"] <= 5.0
     assert world["terrain"]["max_slope_deg"] <= 6.0
@@ -244,7 +235,7 @@ def test_mission_on_pasture_reaches_its_first_waypoint_and_the_plant_keeps_up(
     # about 370 W at 1 m/s on the flat (≤ 6° slopes move it by less than ±60 %).
     assert 203.0 * mission["moving_s"] <= mission["energy_j"] <= 600.0 * mission["moving_s"]
     metrics = report["metrics"]
-    assert metrics["windows"] >= 20
+    assert metrics["windows"] >= 20  # 1 s windows in motion, once the planner has answered
     # Medians over 1 s windows, below cruise: the clothoid legs curve towards their goal.
     assert 0.05 < metrics["velocity_to_goal_mps"] <= 1.1
     assert 100.0 < metrics["j_per_m_to_goal"] < 5000.0

@@ -9,13 +9,16 @@ from typing import Any
 
 import pytest
 
+from swagbot_hw.cli import main as cli_main
 from swagbot_hw.config import load_config
 from swagbot_hw.sim.lockstep import SimOptions, run_sim
 
-from ..conftest import CONFIG_DIR
+from ..conftest import CONFIG_DIR, QUIET_MISSION_SEED
 
 BENCH_TOML = CONFIG_DIR / "bench.toml"
 NO_CROWD = ["sim.crowd.enabled=false"]
+# The lock-step run starts AUTO at 1 s of its virtual time; the robot passes 0.05 m/s 0.4 s later.
+SIM_FIRST_MOTION_S = 1.4
 
 
 def sim(scenario: str, duration_s: float, seed: int = 0, sets: list[str] | None = None) -> Any:
@@ -44,69 +47,44 @@ def test_straight_course_is_driven_to_its_end_faster_than_real_time() -> None:
 
 
 def test_the_same_seed_gives_the_same_run() -> None:
-    first, second = (sim("mission", 8.0, seed=4) for _ in range(2))
+    # Seed 1: its roadmap is in the session's cache already (the quiet mission bench run).
+    first, second = (sim("mission", 8.0, seed=1) for _ in range(2))
     for report in (first, second):  # the wall-clock figures, and only those, differ
         report["sim"].pop("wall_s")
         report["sim"].pop("speed_up")
         report["tracking"].pop("solve_time_ms")
-        report["planning"].pop("roadmap")  # built by the first run, loaded by the second
+        report["planning"].pop("roadmap")  # built or loaded
         for plan in report["planning"]["plans"]:
             plan.pop("elapsed_s")
     assert first == second
     assert first["planning"]["plans"][0]["status"] == "ok"  # planned by the long-term planner
     assert first["world"]["crowd"]["agents"] > 0  # the crowd's randomised starts included
-    other = sim("mission", 8.0, seed=5)
+    other = sim("mission", 8.0, seed=5, sets=["sim.trial.long_term_planner=false"])
     assert other["body"] != first["body"]
 
 
-def test_bench_and_sim_agree_on_the_metrics_for_the_same_seed(
-    swagbot_cmd: list[str], tmp_path: Path
-) -> None:
+def test_bench_and_sim_agree_on_the_metrics_for_the_same_seed(quiet_mission_bench: Any) -> None:
     # Crowd off: agents that react to the robot make two runs diverge chaotically (a 5 ms
     # difference in a stop changes who goes first); the metrics of crowd runs agree only
     # statistically (docs/bench.md).
-    duration_s, seed = 35.0, 1
-    bench_path = tmp_path / "bench.json"
-    result = subprocess.run(
-        [
-            *swagbot_cmd,
-            "bench",
-            "--config",
-            str(BENCH_TOML),
-            "--scenario",
-            "mission",
-            "--duration",
-            str(duration_s),
-            "--seed",
-            str(seed),
-            "--set",
-            NO_CROWD[0],
-            # The sim has no camera; without it the bench's plant also keeps up on a loaded
-            # 2-core machine, which the comparison needs (a starved bench stops and goes).
-            "--set",
-            "camera.enabled=false",
-            "--report",
-            str(bench_path),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=duration_s + 120,
-        check=False,
-    )
-    assert result.returncode == 0, result.stderr[-2000:]
-    bench = json.loads(bench_path.read_text())
-    simulated = sim("mission", duration_s, seed=seed, sets=NO_CROWD)
+    bench = quiet_mission_bench  # seed 1, 40 s, no crowd, no camera (tests/conftest.py)
+    seed = QUIET_MISSION_SEED
+    # The bench starts moving when its planner process has answered and its ground station has
+    # started AUTO (seconds of wall time, more on a loaded machine), the sim at 1 s: the sim runs
+    # for the bench's time in motion, so that both cover the same stretch of the same route (the
+    # speed along it varies with its curvature).
+    moving_b = bench["mission"]["moving_s"]
+    assert moving_b > 20.0, bench["mission"]
+    simulated = sim("mission", round(moving_b + SIM_FIRST_MOTION_S, 2), seed=seed, sets=NO_CROWD)
+    moving_s = simulated["mission"]["moving_s"]
+    assert moving_s == pytest.approx(moving_b, abs=0.5), simulated["mission"]
     # The long-term planner's order starts with waypoint 1, reached ≈ 17 s into the run; the
-    # next only after ≈ 45 s: the count is not on a knife's edge.
+    # next only after ≈ 45 s, beyond these runs: the count is not on a knife's edge.
     assert bench["mission"]["reached"] == simulated["mission"]["reached"] == 1, (
         bench["mission"],
         simulated["mission"],
     )
     assert bench["mission"]["waypoints"] == simulated["mission"]["waypoints"]
-    # The bench starts moving when its ground station has connected and started AUTO, the sim
-    # at 1 s: compare the rates over each run's own time in motion.
-    moving_b, moving_s = (r["mission"]["moving_s"] for r in (bench, simulated))
-    assert moving_b > 25.0 and moving_s > 25.0
     for key in ("distance_m", "energy_j"):
         assert bench["mission"][key] / moving_b == pytest.approx(
             simulated["mission"][key] / moving_s, rel=0.05
@@ -119,9 +97,7 @@ def test_bench_and_sim_agree_on_the_metrics_for_the_same_seed(
     # pooled energy per metre and the upper quartiles instead.
     b, s = (r["metrics"]["by_agents_in_vicinity"][0] for r in (bench, simulated))
     assert b["agents_in_vicinity_count"] == s["agents_in_vicinity_count"] == 0
-    # Windows count from the first motion: the bench's starts later (its planner process
-    # answers in seconds of wall time, the sim's in none of its virtual time).
-    assert b["windows"] == pytest.approx(s["windows"] * moving_b / moving_s, abs=3)
+    assert b["windows"] == pytest.approx(s["windows"], abs=3)  # 1 s windows from the first motion
     assert b["pooled_j_per_m_to_goal"] == pytest.approx(s["pooled_j_per_m_to_goal"], rel=0.1)
     assert b["velocity_to_goal_mps"]["q3"] == pytest.approx(
         s["velocity_to_goal_mps"]["q3"], rel=0.05
@@ -136,7 +112,7 @@ def test_bench_and_sim_agree_on_the_metrics_for_the_same_seed(
 
 
 def test_cli_runs_a_scenario_and_refuses_a_bad_duration(
-    swagbot_cmd: list[str], tmp_path: Path
+    swagbot_cmd: list[str], tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     report_path = tmp_path / "r.json"
     base = [*swagbot_cmd, "sim", "run", "--scenario", "straight", "--seed", "2"]
@@ -152,9 +128,6 @@ def test_cli_runs_a_scenario_and_refuses_a_bad_duration(
     report = json.loads(report_path.read_text())
     assert (report["scenario"], report["seed"], report["engine"]) == ("straight", 2, "sim")
     assert {"tracking", "localisation", "body", "safety", "sim"} <= set(report)
-    for bad in ("0", "-5", "nan"):
-        refused = subprocess.run(
-            [*base, "--duration", bad], capture_output=True, text=True, timeout=60, check=False
-        )
-        assert refused.returncode == 2
-        assert "--duration" in refused.stderr
+    for bad in ("0", "-5", "nan"):  # in-process: `main`'s return value is the exit code
+        assert cli_main(["sim", "run", "--scenario", "straight", "--duration", bad]) == 2
+        assert "--duration" in capsys.readouterr().err
