@@ -175,6 +175,11 @@ def _parser() -> argparse.ArgumentParser:
     plan_tool.add_arguments(plan_parser)
     _add_config_options(plan_parser, required=False, default=str(default_config("robot.toml")))
 
+    from swagbot_hw.train import command as train_command
+
+    train_parser = commands.add_parser("train", help=train_command.HELP)
+    train_command.add_arguments(train_parser)
+
     tasks = commands.add_parser("tasks", help="print the task table")
     _add_config_options(tasks, required=False)
     return parser
@@ -227,6 +232,10 @@ def _dispatch(args: argparse.Namespace) -> int:
         from swagbot_hw import plan_tool
 
         return int(plan_tool.run(args, load_config(args.config, args.sets)))
+    if args.command == "train":
+        from swagbot_hw.train import command as train_command
+
+        return int(train_command.run(args))
     if args.command == "tasks":
         from swagbot_hw.tasks import format_task_table, task_table
 
