@@ -53,9 +53,16 @@ from swagbot_hw.runtime.health import HealthRegistry, HealthSnapshot
 from swagbot_hw.runtime.sd_notify import SystemdNotifier
 from swagbot_hw.runtime.task_thread import TaskThread
 from swagbot_hw.runtime.topics import QueueTopic, Topic, TopicBus
-from swagbot_hw.tasks import TaskSpec, detector_runs, perception_runs, task_table
+from swagbot_hw.tasks import (
+    TaskSpec,
+    detector_runs,
+    local_planning_runs,
+    perception_runs,
+    task_table,
+)
 
 if TYPE_CHECKING:
+    from swagbot_hw.local_planning import LocalPlanning
     from swagbot_hw.perception_task import DetectorTask, PerceptionTask
 
 log = logging.getLogger(__name__)
@@ -115,6 +122,7 @@ class Controller:
         self.autopilot = self._make_autopilot()
         self.detector: DetectorTask | None = None
         self.perception = self._make_perception()
+        self.local_planning = self._make_local_planning()
         self.gcs = self._make_gcs()
         self.watchdog = Watchdog(self._watchdog_rules(), self.latch, self._announce)
         steps = {
@@ -133,6 +141,13 @@ class Controller:
             bodies["detector"] = self.detector.run
         if self.gcs is not None:
             steps["telemetry"] = self._telemetry_step
+        if self.local_planning is not None:
+            planning = self.local_planning
+
+            def local_planner_step() -> None:
+                planning.step(self.clock())
+
+            steps["local_planner"] = local_planner_step
         self._closers: list[tuple[str, Callable[[], None]]] = []
         if self.mission_planner is not None:
             self._closers.append(("planner", self.mission_planner.close))
@@ -273,6 +288,34 @@ class Controller:
 
             severity = mavlink.MAV_SEVERITY_ERROR if level == "error" else mavlink.MAV_SEVERITY_INFO
             gcs.announce(text, severity)
+
+    def _make_local_planning(self) -> LocalPlanning | None:
+        """The local planner and mode switcher (`swagbot_hw/local_planning.py`) when AUTO can
+        drive and `planning.local.planner` is a dynamic planner."""
+        autopilot = self.autopilot
+        if not local_planning_runs(self.config) or autopilot is None or self.swerve is None:
+            return None
+        from planning.local.factory import build_local_planner
+        from swagbot_hw.local_planning import LocalPlanning
+
+        planner = build_local_planner(self.config.planning.local.planner, self.config)
+        tracks = self.perception.tracks if self.perception is not None else None
+        occupancy = self.perception.occupancy if self.perception is not None else None
+        reference = autopilot.reference_path
+        latch = self.latch
+        planning = LocalPlanning(
+            self.config,
+            planner,
+            robot_state=lambda: autopilot.robot_state,
+            tracks=(lambda: tracks.latest()) if tracks is not None else (lambda: None),
+            occupancy=(lambda: occupancy.latest()) if occupancy is not None else (lambda: None),
+            route=reference.latest,
+            failsafe_active=lambda: any(r.source == "failsafe" for r in latch.reasons()),
+            notify=self._tell_operator,
+        )
+        autopilot.local_planning = planning
+        log.info("local planner: %s", planner.name)
+        return planning
 
     def _make_perception(self) -> PerceptionTask | None:
         """The perception task on the LiDAR's rotations (and the detector on the camera's

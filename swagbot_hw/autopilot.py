@@ -43,8 +43,11 @@ from drivers.mavlink_vehicle import (
     NavigationStatus,
     SimpleVehicle,
 )
+from planning.local.base import RobotState
+from planning.mode_switcher import Reference
 from swagbot_hw.config import SwagbotConfig
 from swagbot_hw.errors import SwagbotError
+from swagbot_hw.local_planning import LocalPlanning, plan_path
 from swagbot_hw.messages import (
     Mission,
     MissionPlan,
@@ -177,6 +180,12 @@ class Autopilot:
                 self.vehicle.set_sequence,
             )
         self._active = False
+        self.robot_state: RobotState | None = None
+        #: The local planner and mode switcher (`swagbot_hw/local_planning.py`), when the
+        #: controller runs one: AUTO follows its decisions.
+        self.local_planning: LocalPlanning | None = None
+        self.following = "long_term_route"
+        self.follow_counts: Counter[str] = Counter()
         self._s_hint: float | None = None
         self._last_output: TrackerOutput | None = None
         self._failure_until_s = -math.inf
@@ -234,6 +243,15 @@ class Autopilot:
         pose = self.localiser.pose(now_s)
         if pose is not None:
             self.pose.publish(pose)
+            twist = self.localiser.twist(pose.stamp_s)
+            c, s = math.cos(pose.yaw_rad), math.sin(pose.yaw_rad)
+            vx, vy = (
+                (c * twist.vx_mps - s * twist.vy_mps, s * twist.vx_mps + c * twist.vy_mps)
+                if twist is not None
+                else (0.0, 0.0)
+            )
+            # One reference assignment: the local-planning thread reads it without a lock.
+            self.robot_state = RobotState(pose.stamp_s, pose.x_m, pose.y_m, pose.yaw_rad, vx, vy)
         return pose
 
     def step(self, now_s: float) -> WheelCommand | None:
@@ -290,15 +308,67 @@ class Autopilot:
         assert self._path is not None and self._geometry is not None
         if now_s < self._failure_until_s and self.tracker_name != "rhec":
             return zero_output(now_s, TrackerStatus.FAILED, "injected tracker failure")
+        reference = self._reference(now_s)
+        if isinstance(reference, TrackerOutput):
+            self._follow("hold", pose)
+            self._progress(pose, reference)
+            return reference
+        path, speed_mps, dynamic = reference
+        self._follow("dynamic_plan" if dynamic else "long_term_route", pose)
         with self._lock:
             tracker = self.trackers[self.tracker_name]
         try:
-            output = tracker.update(pose, self._path, self._path.speed_mps)
+            output = tracker.update(pose, path, speed_mps)
         except Exception as error:  # a tracker bug must stop the robot, not the control loop
             log.exception("tracker %s raised", self.tracker_name)
             return zero_output(now_s, TrackerStatus.FAILED, f"{type(error).__name__}: {error}")
-        self._progress(pose, output)
+        # The end of a dynamic plan is not the mission's end: only the route's says so.
+        self._progress(
+            pose, output if not dynamic else dataclasses.replace(output, status=TrackerStatus.OK)
+        )
         return output
+
+    def _reference(self, now_s: float) -> tuple[Path, float, bool] | TrackerOutput:
+        """What AUTO follows this tick: (path, speed, is the dynamic plan), or a zero output
+        (hold, or a stop for a stale or missing decision)."""
+        assert self._path is not None
+        route_speed = self._path.speed_mps
+        if self.local_planning is None:
+            return self._path, route_speed, False
+        decision = self.local_planning.latest()
+        if decision is None:
+            return zero_output(now_s, TrackerStatus.NO_PATH, "waiting for the mode switcher")
+        age_s = now_s - decision.stamp_s
+        if age_s > self.local_planning.stale_after_s:
+            return zero_output(
+                now_s,
+                TrackerStatus.FAILED,
+                f"mode switcher decision {age_s:.2f} s old "
+                f"(limit {self.local_planning.stale_after_s:.2f} s)",
+            )
+        ratio = max(0.0, min(1.0, decision.speed_ratio_at(now_s)))
+        if decision.reference is Reference.HOLD or ratio <= 0.0:
+            return zero_output(now_s, TrackerStatus.NO_PATH, f"hold: {decision.reason}")
+        if decision.reference is Reference.DYNAMIC_PLAN:
+            plan = decision.dynamic_plan
+            path = (
+                plan_path(plan, now_s, self.config.control.cruise_speed_mps)
+                if plan is not None
+                else None
+            )
+            if path is None:
+                return zero_output(now_s, TrackerStatus.NO_PATH, "hold: dynamic plan stands still")
+            return path, path.speed_mps * ratio, True
+        return self._path, route_speed * ratio, False
+
+    def _follow(self, what: str, pose: Pose) -> None:
+        self.follow_counts[what] += 1
+        if what != self.following:
+            log.info("AUTO follows %s (was %s)", what, self.following)
+            self.following = what
+            if what != "hold":
+                with self._lock:
+                    self.trackers[self.tracker_name].reset()
 
     def _start(
         self, mission: Mission, pose: Pose, current: int, now_s: float
@@ -517,8 +587,10 @@ class Autopilot:
                 "fallbacks": dict(self.fallback_notes),
                 "paths_built": self.paths_built,
                 "stale_routes_dropped": self.stale_routes,
+                "followed_ticks": dict(self.follow_counts),
                 **({"solver": solver} if solver is not None else {}),
             },
             "localisation": self.localiser.counters(),
             **(self.planning.report() if self.planning is not None else {}),
+            **(self.local_planning.report() if self.local_planning is not None else {}),
         }

@@ -161,6 +161,20 @@ def task_table(config: SwagbotConfig) -> tuple[TaskSpec, ...]:
         *(
             [
                 _periodic(
+                    "local_planner",
+                    Priority.PLANNER,
+                    loops.local_planner,
+                    critical=False,
+                    description=f"mode switcher; {config.planning.local.planner} from the "
+                    "expected state → local plan (AUTO follows the decision)",
+                )
+            ]
+            if local_planning_runs(config)
+            else []
+        ),
+        *(
+            [
+                _periodic(
                     "telemetry",
                     Priority.TELEMETRY,
                     loops.telemetry,
@@ -171,6 +185,17 @@ def task_table(config: SwagbotConfig) -> tuple[TaskSpec, ...]:
             if config.mavlink.enabled
             else []
         ),
+    )
+
+
+def local_planning_runs(config: SwagbotConfig) -> bool:
+    """Whether the controller runs the local planner and mode switcher: AUTO can drive
+    (localisation and the wheel bus) and `planning.local.planner` is a dynamic planner (the
+    fail-safe-only baseline follows the long-term route without it)."""
+    return (
+        (config.gnss.enabled or config.imu.enabled)
+        and config.can.enabled
+        and config.planning.local.planner != "failsafe_only"
     )
 
 

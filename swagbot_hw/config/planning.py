@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Literal
 
 from swagbot_hw.config.fields import Section, setting
+from swagbot_hw.config.grnn import GrnnSettings
 from swagbot_hw.config.mcts import MctsSettings
 from swagbot_hw.config.potential_field import PotentialFieldSettings
 from swagbot_hw.errors import ConfigProblem
@@ -194,6 +195,13 @@ class LongTermSettings(Section):
 class LocalPlannerSettings(Section):
     """The response-aware local planner (MCTS over a GRNN response model, §3.3)."""
 
+    planner: Literal["mcts_grnn", "mcts_cv", "potential_field", "failsafe_only"] = setting(
+        "failsafe_only",
+        "The local planner in AUTO (docs/planners.md): 'failsafe_only' follows the long-term "
+        "route and only the fail-safe reacts (the behaviour before the local planners were "
+        "wired in, kept as the default until MCTS-GRNN has passed the bench's crowd runs).",
+        paper="§4",
+    )
     step_s: float = setting(
         0.2,
         "Duration of one planning step (also the planning delay budget).",
@@ -222,6 +230,9 @@ class LocalPlannerSettings(Section):
     )
     mcts: MctsSettings = setting(
         MctsSettings(), "MCTS with single-step simulation (planning/local/mcts.py)."
+    )
+    grnn: GrnnSettings = setting(
+        GrnnSettings(), "GRNN response model of MCTS-GRNN (planning/local/grnn.py)."
     )
     potential_field: PotentialFieldSettings = setting(
         PotentialFieldSettings(), "Potential-field planner (planning/local/potential_field.py)."

@@ -80,6 +80,15 @@ class TrialSettings(Section):
         "Plan the mission with the long-term planner on the trial's terrain (the roadmap is "
         "cached, `docs/bench.md`); false: AUTO drives straight legs in upload order.",
     )
+    local_planner_iterations_count: int = setting(
+        100,
+        "MCTS iterations per decision in the lock-step sim, unless "
+        "planning.local.mcts.max_iterations_count sets its own cap: the sim's planner runs on a "
+        "frozen clock (the same run on any machine), so its time budget never stops it (a 0.2 s "
+        "budget buys ≈ 300 on the 2-core VM with 5 agents, BENCHMARKS.md).",
+        ge=1,
+        le=100_000,
+    )
     min_waypoints_count: int = setting(5, "Fewest waypoints.", ge=1, le=1000, paper="§4.2")
     max_waypoints_count: int = setting(12, "Most waypoints.", ge=1, le=1000, paper="§4.2")
     waypoint_spacing_m: float = setting(

@@ -3,10 +3,9 @@
 Five agents start at random on a 4 m circle round the middle of the robot's straight route
 and walk through the middle, past the antipodal point and on out of the way (`exit_m`), at
 0.5–1 m/s under ORCA; with `reacting` (the default) they see the robot and avoid it, as
-people do. The robot crosses
-from (−7, 0) to (7, 0). An episode succeeds when the robot's centre comes within 0.5 m of
-the goal inside the time limit with no collision (centre distance below the body radius +
-the agent radius, 1.5 + 0.5 m).
+people do. The robot crosses from (−7, 0) to (7, 0). An episode succeeds when the robot's
+centre comes within 0.5 m of the goal inside the time limit with no collision (centre
+distance below the body radius + the agent radius, 1.5 + 0.5 m).
 
 Everything above the tracker runs as on the robot, at the planning step (0.2 s):
 
@@ -14,9 +13,9 @@ Everything above the tracker runs as on the robot, at the planning step (0.2 s):
   `AgentHistoryBuffer` the controller uses;
 - **the mode switcher** (Alg. 4) with the config's settings decides the reference each step;
   a plan asked for at one step arrives at the next (the planning delay is one step);
-- **the fail-safe** (only with `failsafe`, see there) looks at the nearest point of each agent's disc every crowd step
-  (0.1 s): inside the fail-safe area it brakes at the gate's deceleration and holds until
-  the area has been clear for `safety.failsafe.clear_hold_s`;
+- **the fail-safe** (only with `failsafe`, see there) looks at the nearest point of each
+  agent's disc every crowd step (0.1 s): inside the fail-safe area it brakes at the gate's
+  deceleration and holds until the area has been clear for `safety.failsafe.clear_hold_s`;
 - **the tracker** is ideal: the robot moves towards the followed reference's position one
   crowd step ahead, within the MCTS's speed and acceleration limits.
 

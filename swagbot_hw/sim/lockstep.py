@@ -42,6 +42,7 @@ from drivers.mavlink_vehicle import ArmRequest, Mode, ModeRequest, SimpleVehicle
 from drivers.orientus_anpp import AnppDecoder, model_from_settings
 from drivers.vlp16 import Vlp16Pipeline
 from drivers.vlp16_device import device_model_from_settings
+from planning.local.factory import build_local_planner
 from safety.gate import CommandGate
 from safety.stop_latch import StopLatch
 from swagbot_hw.app import body_velocity_mps, imu_topics, make_failsafe
@@ -52,12 +53,15 @@ from swagbot_hw.bench.plant import Plant
 from swagbot_hw.bench.report_lines import outcome_lines
 from swagbot_hw.bench.world_plant import WorldPlant, add_world_plant
 from swagbot_hw.config import SwagbotConfig, with_overrides
+from swagbot_hw.local_planning import LocalPlanning
 from swagbot_hw.messages import (
     MODULE_NAMES,
     Mission,
     MissionPlan,
     PlanStatus,
     PointBatch,
+    Track,
+    Tracks,
     Twist,
     WheelCommand,
     WheelStatus,
@@ -68,8 +72,16 @@ from swagbot_hw.runtime.topics import TopicBus
 from swagbot_hw.sim.field_files import prepare_field
 from swagbot_hw.sim.terrain import Heightmap, TerrainMap
 from swagbot_hw.sim.worlds import WORLDS, WorldSpec
+from swagbot_hw.tasks import local_planning_runs
 
 log = logging.getLogger(__name__)
+
+
+def _frozen_clock() -> float:
+    # The sim's planner searches to its iteration cap, the same on any machine (the wall
+    # clock would make a run depend on the load).
+    return 0.0
+
 
 #: The lock-step period (s): the CAN emulators' tick on the bench.
 STEP_S = 0.005
@@ -189,11 +201,50 @@ class LockstepSim:
         self.latch = StopLatch(clock)
         self.gate = CommandGate(config.safety.gate, self.latch)
         self.failsafe = make_failsafe(config, self.latch)
+        self.local_planning = self._make_local_planning()
         self.request: WheelCommand | None = None
         self.sent = WheelCommand.stopped(0.0)
         self.steps = 0
         self.started = False
         self.stopped_s = 0.0  # virtual time the gate held a stop while AUTO was on
+
+    def _make_local_planning(self) -> LocalPlanning | None:
+        """The local planner and mode switcher, stepped at their rate of virtual time. The
+        sim runs no perception: the tracks are the crowd's true positions (perfect
+        perception; the bench runs the real pipeline)."""
+        if not local_planning_runs(self.config):
+            return None
+        config = self.config
+        if config.planning.local.mcts.max_iterations_count == 0:
+            iterations = config.sim.trial.local_planner_iterations_count
+            config = with_overrides(
+                config, {"planning.local.mcts.max_iterations_count": iterations}
+            )
+        planner = build_local_planner(config.planning.local.planner, config, clock=_frozen_clock)
+        latch, world, autopilot = self.latch, self.world, self.autopilot
+
+        def tracks() -> Tracks:
+            now = self.clock.now_s
+            rows = world.agents_at(now)
+            return Tracks(
+                now,
+                tuple(
+                    Track(i, (float(x), float(y), 0.0), (0.0, 0.0, 0.0), (2 * r, 2 * r, h), 1.0)
+                    for i, (x, y, r, h) in enumerate(rows)
+                ),
+            )
+
+        planning = LocalPlanning(
+            self.config,
+            planner,
+            robot_state=lambda: autopilot.robot_state,
+            tracks=tracks,
+            occupancy=lambda: None,
+            route=autopilot.reference_path.latest,
+            failsafe_active=lambda: any(r.source == "failsafe" for r in latch.reasons()),
+        )
+        autopilot.local_planning = planning
+        return planning
 
     def _utc(self) -> float:
         return UTC_ZERO_S + self.clock.now_s
@@ -207,6 +258,7 @@ class LockstepSim:
         status_ticks = round(STATUS_PERIOD_S / STEP_S)
         world_ticks = round(WORLD_PERIOD_S / STEP_S)
         lidar_ticks = round(LIDAR_BATCH_S / STEP_S)
+        planning_ticks = round(self.config.planning.local.step_s / STEP_S)
         total = math.ceil(options.duration_s / STEP_S)
         wall_start_s = time.perf_counter()
         completed_s: float | None = None
@@ -217,6 +269,8 @@ class LockstepSim:
             self._sensors(now, step % status_ticks == 0, step % lidar_ticks == 0)
             if not self.started and now >= options.start_s:
                 self._start_mission(now)
+            if self.local_planning is not None and step % planning_ticks == 0:
+                self.local_planning.step(now)
             if step % control_ticks == 0:
                 self._control(now)
             if step % safety_ticks == 0:

@@ -1,0 +1,226 @@
+"""The local planner and the mode switcher in the controller: one planning step at 5 Hz.
+
+`LocalPlanning.step` runs in the `local_planner` task (its own thread, `Priority.PLANNER`)
+on the robot and the bench, and inline at its virtual time in the lock-step simulation:
+
+1. reads the robot's state (published by the control thread each tick: the localiser is
+   only touched there), the newest tracks into an `AgentHistoryBuffer`, the static map,
+   the fail-safe's latch and the long-term route (`reference_path`);
+2. picks the local goal 10 m ahead along the route from the robot's projection (§4.3);
+3. asks the mode switcher (Alg. 4, `planning/mode_switcher.py`) for a `Decision` with the
+   plan made at the previous step (the planning delay is one step), and publishes it;
+4. when the decision asks for a plan, plans from the state it expects after the delay
+   (`planning.local.planner`: `planning/local/factory.py`); a planner that raises gives a
+   FAILED plan, which the switcher turns into a named stop.
+
+The control thread's autopilot reads `latest()` each tick and follows what it names: the
+long-term route at the decision's speed ratio, the latest dynamic plan, or a hold; a
+decision older than `stale_after_s` stops it with that reason (`docs/planners.md`).
+Mode changes reach the operator as STATUSTEXT and the report.
+
+Not wired yet (issue 11): weeding at waypoints (the switcher is told no waypoint is ever
+reached, so it never enters WEEDING) and the planner policy's runtime choice.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+from collections import Counter
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from control.tracker import PathGeometry
+from planning.local.base import LocalPlan, LocalPlanner, LocalPlanStatus, RobotState
+from planning.local.factory import engages_dynamic_mode
+from planning.local.history import AgentHistoryBuffer
+from planning.mode_switcher import Decision, ModeSwitcher
+from swagbot_hw.config import SwagbotConfig
+from swagbot_hw.messages import Path, Tracks
+from swagbot_hw.runtime.stats import RollingStats
+
+log = logging.getLogger(__name__)
+
+#: The local goal's distance ahead along the long-term route (§4.3).
+LOCAL_GOAL_AHEAD_M = 10.0
+
+
+class LocalPlanning:
+    """One planning step at a time (see the module docstring).
+
+    Args:
+        config: the controller's config.
+        planner: the local planner.
+        robot_state: the newest robot state (None before the localiser has a pose).
+        tracks: the newest tracks (None without perception).
+        occupancy: the newest static map (None without one).
+        route: the long-term reference path in use (None before AUTO has one).
+        failsafe_active: whether the fail-safe holds the robot.
+        notify: (text, level) to the operator.
+        clock: monotonic seconds, for the planner's own budget only.
+    """
+
+    def __init__(
+        self,
+        config: SwagbotConfig,
+        planner: LocalPlanner,
+        *,
+        robot_state: Callable[[], RobotState | None],
+        tracks: Callable[[], Tracks | None],
+        occupancy: Callable[[], Any],
+        route: Callable[[], Path | None],
+        failsafe_active: Callable[[], bool],
+        notify: Callable[[str, str], None] | None = None,
+    ) -> None:
+        self.config = config
+        self.planner = planner
+        self.local = config.planning.local
+        self.switcher = ModeSwitcher(
+            config.planning.mode_switcher, dynamic_planner=engages_dynamic_mode(planner)
+        )
+        self.stale_after_s = 3.0 * self.local.step_s
+        self._robot_state = robot_state
+        self._tracks = tracks
+        self._occupancy = occupancy
+        self._route = route
+        self._failsafe_active = failsafe_active
+        self._notify = notify or (lambda text, level: log.info("%s", text))
+        self.histories = AgentHistoryBuffer()
+        self._last_tracks: Tracks | None = None
+        self._path: Path | None = None
+        self._geometry: PathGeometry | None = None
+        self._s_hint: float | None = None
+        self._plan: LocalPlan | None = None
+        self._decision: Decision | None = None
+        self._lock = threading.Lock()
+        self.events: list[dict[str, Any]] = []
+        self.plan_statuses: Counter[str] = Counter()
+        self.modes: Counter[str] = Counter()
+        self.plan_times = RollingStats(4096)
+        self.iterations = RollingStats(4096)
+        self.planner_errors = 0
+        self.steps = 0
+
+    @property
+    def name(self) -> str:
+        """The planner's name."""
+        return self.planner.name
+
+    def latest(self) -> Decision | None:
+        """The newest decision (any thread)."""
+        return self._decision
+
+    def step(self, now_s: float) -> Decision | None:
+        """One planning step at `now_s` (monotonic s); None while there is no robot state."""
+        robot = self._robot_state()
+        if robot is None:
+            return None
+        tracks = self._tracks()
+        if tracks is not None and tracks is not self._last_tracks:
+            self._last_tracks = tracks
+            self.histories.update(tracks.stamp_s, tracks.tracks)
+        obstacles = np.array(
+            [t.position_m[:2] for t in tracks.tracks] if tracks is not None else [], np.float64
+        ).reshape(-1, 2)
+        decision = self.switcher.update(
+            now_s, robot, obstacles, self._failsafe_active(), False, False, self._plan
+        )
+        with self._lock:
+            self._decision = decision
+        self.steps += 1
+        self.modes[decision.mode.value] += 1
+        for event in decision.events:
+            self.events.append(
+                {
+                    "t_s": round(event.stamp_s, 3),
+                    "from": event.from_mode.value,
+                    "to": event.to_mode.value,
+                    "reason": event.reason,
+                    **({"problem": event.problem.value} if event.problem is not None else {}),
+                }
+            )
+            self._notify(event.text, event.level)
+        if decision.plan_from is not None:
+            goal = self._local_goal(robot)
+            if goal is not None:
+                self._plan = self._make_plan(decision.plan_from, goal, now_s)
+        return decision
+
+    def _local_goal(self, robot: RobotState) -> tuple[float, float] | None:
+        path = self._route()
+        if path is None:
+            return None
+        if path is not self._path:
+            self._path, self._s_hint = path, None
+            try:
+                self._geometry = PathGeometry(path.points_m)
+            except ValueError:
+                self._geometry = None
+        if self._geometry is None:
+            return None
+        projection = self._geometry.project(robot.x_m, robot.y_m, self._s_hint, window_m=6.0)
+        self._s_hint = projection.s_m
+        ahead = min(projection.s_m + LOCAL_GOAL_AHEAD_M, self._geometry.length_m)
+        return self._geometry.point_at(ahead)
+
+    def _make_plan(self, start: RobotState, goal: tuple[float, float], now_s: float) -> LocalPlan:
+        agents = self.histories.observations(now_s, self.local.observed_steps, self.local.step_s)
+        try:
+            plan = self.planner.plan(
+                start, agents, self._occupancy(), goal, self.local.mcts.budget_s
+            )
+        except Exception as error:  # a planner bug stops the robot (FAILED), not the loop
+            self.planner_errors += 1
+            log.exception("local planner %s raised", self.planner.name)
+            plan = LocalPlan(
+                np.array([[start.x_m, start.y_m]]),
+                LocalPlanStatus.FAILED,
+                self.local.step_s,
+                note=f"{type(error).__name__}: {error}",
+            )
+        self.plan_statuses[plan.status.value] += 1
+        elapsed = plan.stats.get("elapsed_s")
+        if isinstance(elapsed, float) and math.isfinite(elapsed):
+            self.plan_times.add(elapsed)
+        iterations = plan.stats.get("iterations")
+        if isinstance(iterations, int):
+            self.iterations.add(float(iterations))
+        return plan
+
+    def report(self) -> dict[str, Any]:
+        """The report's `local_planning` section."""
+        times = self.plan_times.summary_ms()
+        return {
+            "local_planning": {
+                "planner": self.planner.name,
+                "steps": self.steps,
+                "modes": dict(self.modes),
+                "plans": dict(self.plan_statuses),
+                "planner_errors": self.planner_errors,
+                "plan_time_ms": {
+                    k: round(v, 2) if math.isfinite(v) else None for k, v in times.items()
+                },
+                "iterations_median": (
+                    self.iterations.percentile(50.0) if self.iterations.count else None
+                ),
+                "events": self.events[-200:],
+            }
+        }
+
+
+def plan_path(plan: LocalPlan, stamp_s: float, max_speed_mps: float) -> Path | None:
+    """The dynamic plan as a reference path for the tracker: its points, at its mean speed
+    (at least 0.1 m/s, at most `max_speed_mps`); None for a plan without two distinct
+    points."""
+    points = plan.path_xy_m
+    if points.shape[0] < 2:
+        return None
+    steps = np.diff(points, axis=0)
+    length = float(np.hypot(steps[:, 0], steps[:, 1]).sum())
+    if length < 1e-3:
+        return None
+    speed = min(max(length / (plan.step_s * (points.shape[0] - 1)), 0.1), max_speed_mps)
+    return Path(stamp_s, points, speed, source="local_planner")
