@@ -18,7 +18,6 @@ constant-velocity model measured in the same run.
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import platform
 import statistics
@@ -29,7 +28,10 @@ from functools import partial
 import numpy as np
 import torch
 
-from planning.local.base import AgentObservation, RobotState
+# The same decisions as benchmarks/local_planners.py's (run as a script, this folder is on
+# the path).
+from local_planners import scene
+
 from planning.local.grnn import SHIPPED_MODEL_FILE, GrnnModel
 from planning.local.mcts import MctsPlanner
 from planning.local.response import ConstantVelocityModel, ResponseModel
@@ -39,23 +41,6 @@ from swagbot_hw.config.planning import LocalPlannerSettings
 BUDGET_S = 0.2
 GOAL_XY_M = (10.0, 0.0)
 AGENTS_PER_NODE = 5
-
-
-def scene(seed: int, agents: int, step_s: float) -> tuple[RobotState, list[AgentObservation]]:
-    """The robot and `agents` walking agents of one decision (as local_planners.py's)."""
-    rng = np.random.default_rng(seed)
-    robot = RobotState(0.0, 0.0, 0.0, 0.0, 0.8, 0.0)
-    observations = []
-    ago_s = step_s * np.arange(11, -1, -1)[:, None]
-    for track_id in range(agents):
-        bearing = rng.uniform(0.0, 2.0 * math.pi)
-        distance = rng.uniform(3.0, 8.0)
-        heading = rng.uniform(0.0, 2.0 * math.pi)
-        speed = rng.uniform(0.1, 1.5)
-        now_xy = distance * np.array([math.cos(bearing), math.sin(bearing)])
-        velocity = speed * np.array([math.cos(heading), math.sin(heading)])
-        observations.append(AgentObservation(track_id, now_xy - ago_s * velocity))
-    return robot, observations
 
 
 def per_call_s(call: Callable[[], object], calls: int) -> float:

@@ -16,8 +16,8 @@ Everything above the tracker runs as on the robot, at the planning step (0.2 s):
 - **the fail-safe** (only with `failsafe`, see there) looks at the nearest point of each
   agent's disc every crowd step (0.1 s): inside the fail-safe area it brakes at the gate's
   deceleration and holds until the area has been clear for `safety.failsafe.clear_hold_s`;
-- **the tracker** is ideal: the robot moves towards the followed reference's position one
-  crowd step ahead, within the MCTS's speed and acceleration limits.
+- **the tracker** is ideal: the robot takes the followed plan's velocity and closes any gap
+  to it at `PLAN_PULL_PS`, within the MCTS's speed and acceleration limits.
 
 The world steps at 0.1 s. Deterministic for a seed; the planner's own clock decides how
 much it searches (a frozen clock with `max_iterations_count` makes a run independent of the
@@ -46,6 +46,8 @@ from swagbot_hw.sim.crowd import Crowd, FieldBounds, RobotBody
 FloatArray = npt.NDArray[np.float64]
 
 WORLD_STEP_S = 0.1
+#: How fast the ideal tracker closes a gap to the followed plan (1/s).
+PLAN_PULL_PS = 1.0
 
 
 @dataclass(frozen=True)
@@ -291,8 +293,13 @@ def run_crossing(
         elif decision.reference is Reference.DYNAMIC_PLAN and decision.dynamic_plan is not None:
             plan = decision.dynamic_plan
             start_s = plan_start_s.get(id(plan), now)
+            # The plan's own velocity, and a gentle pull onto it: chasing its position in one
+            # step would make the speed oscillate (the robot is never exactly where the plan
+            # expected it, a step after it was asked for).
+            here = _plan_position(plan, start_s, now)
             ahead = _plan_position(plan, start_s, now + WORLD_STEP_S)
-            target_velocity = (ahead - position) / WORLD_STEP_S * max(ratio, 0.0)
+            feed_forward = (ahead - here) / WORLD_STEP_S
+            target_velocity = (feed_forward + PLAN_PULL_PS * (here - position)) * max(ratio, 0.0)
         speed = float(np.hypot(*target_velocity))
         if speed > max_speed:
             target_velocity *= max_speed / speed
