@@ -68,6 +68,11 @@ class StopLatch:
         """True while any reason is set."""
         return bool(self._reasons)
 
+    def held_by(self, source: str) -> bool:
+        """Whether `source` holds a stop now."""
+        with self._lock:
+            return source in self._reasons
+
     def reasons(self) -> tuple[StopReason, ...]:
         """Every active reason, oldest first."""
         with self._lock:

@@ -29,6 +29,7 @@ from drivers.mavlink_vehicle import (
     ModeRequest,
     SimpleVehicle,
 )
+from safety.failsafe import SOURCE as FAILSAFE_SOURCE
 from safety.failsafe import FailSafe
 from safety.gate import CommandGate
 from safety.stop_latch import StopLatch
@@ -310,7 +311,7 @@ class Controller:
             tracks=(lambda: tracks.latest()) if tracks is not None else (lambda: None),
             occupancy=(lambda: occupancy.latest()) if occupancy is not None else (lambda: None),
             route=reference.latest,
-            failsafe_active=lambda: any(r.source == "failsafe" for r in latch.reasons()),
+            failsafe_active=lambda: latch.held_by(FAILSAFE_SOURCE),
             notify=self._tell_operator,
         )
         autopilot.local_planning = planning

@@ -43,7 +43,7 @@ from drivers.mavlink_vehicle import (
     NavigationStatus,
     SimpleVehicle,
 )
-from planning.local.base import RobotState
+from planning.local.base import LocalPlan, RobotState
 from planning.mode_switcher import Reference
 from swagbot_hw.config import SwagbotConfig
 from swagbot_hw.errors import SwagbotError
@@ -186,6 +186,7 @@ class Autopilot:
         self.local_planning: LocalPlanning | None = None
         self.following = "long_term_route"
         self.follow_counts: Counter[str] = Counter()
+        self._plan_path: tuple[LocalPlan, Path | None] | None = None
         self._s_hint: float | None = None
         self._last_output: TrackerOutput | None = None
         self._failure_until_s = -math.inf
@@ -243,6 +244,7 @@ class Autopilot:
         pose = self.localiser.pose(now_s)
         if pose is not None:
             self.pose.publish(pose)
+        if pose is not None and self.local_planning is not None:
             twist = self.localiser.twist(pose.stamp_s)
             c, s = math.cos(pose.yaw_rad), math.sin(pose.yaw_rad)
             vx, vy = (
@@ -310,11 +312,11 @@ class Autopilot:
             return zero_output(now_s, TrackerStatus.FAILED, "injected tracker failure")
         reference = self._reference(now_s)
         if isinstance(reference, TrackerOutput):
-            self._follow("hold", pose)
+            self._follow("hold")
             self._progress(pose, reference)
             return reference
         path, speed_mps, dynamic = reference
-        self._follow("dynamic_plan" if dynamic else "long_term_route", pose)
+        self._follow("dynamic_plan" if dynamic else "long_term_route")
         with self._lock:
             tracker = self.trackers[self.tracker_name]
         try:
@@ -350,18 +352,22 @@ class Autopilot:
         if decision.reference is Reference.HOLD or ratio <= 0.0:
             return zero_output(now_s, TrackerStatus.NO_PATH, f"hold: {decision.reason}")
         if decision.reference is Reference.DYNAMIC_PLAN:
-            plan = decision.dynamic_plan
-            path = (
-                plan_path(plan, now_s, self.config.control.cruise_speed_mps)
-                if plan is not None
-                else None
-            )
+            path = self._dynamic_path(decision.dynamic_plan, now_s)
             if path is None:
                 return zero_output(now_s, TrackerStatus.NO_PATH, "hold: dynamic plan stands still")
             return path, path.speed_mps * ratio, True
         return self._path, route_speed * ratio, False
 
-    def _follow(self, what: str, pose: Pose) -> None:
+    def _dynamic_path(self, plan: LocalPlan | None, now_s: float) -> Path | None:
+        """The plan as the tracker's path, made once per plan: the trackers keep their
+        progress and filters for as long as they are handed the same path object."""
+        if plan is None:
+            return None
+        if self._plan_path is None or self._plan_path[0] is not plan:
+            self._plan_path = (plan, plan_path(plan, now_s, self.config.control.cruise_speed_mps))
+        return self._plan_path[1]
+
+    def _follow(self, what: str) -> None:
         self.follow_counts[what] += 1
         if what != self.following:
             log.info("AUTO follows %s (was %s)", what, self.following)

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import logging
 import math
-import threading
 from collections import Counter
 from collections.abc import Callable
 from typing import Any
@@ -95,7 +94,6 @@ class LocalPlanning:
         self._s_hint: float | None = None
         self._plan: LocalPlan | None = None
         self._decision: Decision | None = None
-        self._lock = threading.Lock()
         self.events: list[dict[str, Any]] = []
         self.plan_statuses: Counter[str] = Counter()
         self.modes: Counter[str] = Counter()
@@ -128,8 +126,7 @@ class LocalPlanning:
         decision = self.switcher.update(
             now_s, robot, obstacles, self._failsafe_active(), False, False, self._plan
         )
-        with self._lock:
-            self._decision = decision
+        self._decision = decision  # one reference assignment: the control thread reads it
         self.steps += 1
         self.modes[decision.mode.value] += 1
         for event in decision.events:
@@ -214,9 +211,9 @@ class LocalPlanning:
 def plan_path(plan: LocalPlan, stamp_s: float, max_speed_mps: float) -> Path | None:
     """The dynamic plan as a reference path for the tracker: its points, at its mean speed
     (at least 0.1 m/s, at most `max_speed_mps`); None for a plan without two distinct
-    points."""
+    points or with a non-finite one (the robot holds)."""
     points = plan.path_xy_m
-    if points.shape[0] < 2:
+    if points.shape[0] < 2 or not np.all(np.isfinite(points)):
         return None
     steps = np.diff(points, axis=0)
     length = float(np.hypot(steps[:, 0], steps[:, 1]).sum())

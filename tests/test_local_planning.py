@@ -8,8 +8,9 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+import pytest
 
-from planning.local.base import AgentObservation, LocalPlan, RobotState
+from planning.local.base import AgentObservation, LocalPlan, LocalPlanStatus, RobotState
 from planning.local.factory import build_local_planner
 from planning.mode_switcher import Mode, Problem, Reference
 from swagbot_hw.config import SwagbotConfig, load_config, with_overrides
@@ -145,3 +146,14 @@ def test_the_lockstep_crowd_run_hands_encounters_to_the_planner_without_a_collis
     assert report["tracking"]["followed_ticks"].get("dynamic_plan", 0) > 0
     assert report["collisions"] == 0
     assert report["tracking"]["progress_m"] > 3.0
+
+
+def test_a_plan_becomes_one_tracker_path_and_a_non_finite_plan_holds() -> None:
+    autopilot, now = in_auto_with_a_pose()
+    plan = LocalPlan(np.array([[0.0, 0.0], [0.2, 0.0], [0.4, 0.0]]), LocalPlanStatus.OK, 0.2)
+    first = autopilot._dynamic_path(plan, now)
+    # The same object tick after tick: the trackers keep their progress and filters.
+    assert first is not None and autopilot._dynamic_path(plan, now + 0.02) is first
+    assert first.speed_mps == pytest.approx(1.0)
+    broken = LocalPlan(np.array([[0.0, 0.0], [np.nan, 0.0]]), LocalPlanStatus.OK, 0.2)
+    assert plan_path(broken, now, 1.0) is None  # the autopilot holds

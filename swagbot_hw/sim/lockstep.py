@@ -43,6 +43,7 @@ from drivers.orientus_anpp import AnppDecoder, model_from_settings
 from drivers.vlp16 import Vlp16Pipeline
 from drivers.vlp16_device import device_model_from_settings
 from planning.local.factory import build_local_planner
+from safety.failsafe import SOURCE as FAILSAFE_SOURCE
 from safety.gate import CommandGate
 from safety.stop_latch import StopLatch
 from swagbot_hw.app import body_velocity_mps, imu_topics, make_failsafe
@@ -241,7 +242,7 @@ class LockstepSim:
             tracks=tracks,
             occupancy=lambda: None,
             route=autopilot.reference_path.latest,
-            failsafe_active=lambda: any(r.source == "failsafe" for r in latch.reasons()),
+            failsafe_active=lambda: latch.held_by(FAILSAFE_SOURCE),
         )
         autopilot.local_planning = planning
         return planning
