@@ -547,9 +547,12 @@ class ProcessMissionPlanner:
         self._cpu_s = _cpu_time_s(process.pid if process.is_alive() else None)
         if self._cpu_s is None or self._ready_s is None:
             return
-        for key, (request, sent_s, cpu_start_s) in tuple(self._pending.items()):
-            if cpu_start_s is None:
-                self._pending[key] = (request, sent_s, self._cpu_s)
+        # Under the lock: an answer popped by `poll` in between must not come back as pending
+        # (it would never be answered again, and the wall limit would call the worker hung).
+        with self._lock:
+            for key, (request, sent_s, cpu_start_s) in tuple(self._pending.items()):
+                if cpu_start_s is None:
+                    self._pending[key] = (request, sent_s, self._cpu_s)
 
     def _restart(self, why: str) -> None:
         log.error("%s: restarting the planner process", why)
