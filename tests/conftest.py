@@ -15,6 +15,9 @@ import pytest
 REPO = Path(__file__).resolve().parent.parent
 CONFIG_DIR = REPO / "config"
 
+#: The real-time guard for the bench tests (the `realtime` marker); pytester for its own test.
+pytest_plugins = ["tests.realtime", "pytester"]
+
 
 @pytest.fixture(scope="session", autouse=True)
 def _fresh_field_cache(tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:

@@ -25,6 +25,7 @@ def bench(
     )
 
 
+@pytest.mark.realtime
 def test_idle_report_comes_from_the_loops_own_measurements(
     swagbot_cmd: list[str], tmp_path: Path
 ) -> None:
@@ -57,6 +58,7 @@ def test_idle_report_comes_from_the_loops_own_measurements(
     assert "control" in result.stdout
 
 
+@pytest.mark.realtime
 def test_control_stall_is_counted_and_resynced(swagbot_cmd: list[str], tmp_path: Path) -> None:
     report_path = tmp_path / "r.json"
     result = bench(
@@ -133,6 +135,7 @@ def test_list_faults_and_scenarios(swagbot_cmd: list[str]) -> None:
     assert names == sorted(names)
 
 
+@pytest.mark.realtime
 def test_static_scenario_shows_every_device_at_its_rate(
     swagbot_cmd: list[str], tmp_path: Path
 ) -> None:
@@ -157,6 +160,7 @@ def test_static_scenario_shows_every_device_at_its_rate(
     assert "STOP by failsafe" not in result.stderr
 
 
+@pytest.mark.realtime
 def test_obstacle_popup_stops_and_releases_with_measured_latency(
     swagbot_cmd: list[str], tmp_path: Path
 ) -> None:
@@ -186,6 +190,7 @@ def test_obstacle_popup_stops_and_releases_with_measured_latency(
     assert 0.0 < latency["max"] < 100.0  # measured figure; the goal (p99 ≤ 5 ms) is a benchmark
 
 
+@pytest.mark.realtime
 def test_obstacle_scenario_holds_the_stop(swagbot_cmd: list[str], tmp_path: Path) -> None:
     report_path = tmp_path / "r.json"
     result = bench(
@@ -205,6 +210,7 @@ def test_obstacle_popup_needs_the_lidar_emulator(swagbot_cmd: list[str]) -> None
     assert result.returncode != 0
 
 
+@pytest.mark.realtime
 def test_silent_wheel_module_trips_the_watchdog_and_recovers(
     swagbot_cmd: list[str], tmp_path: Path
 ) -> None:
@@ -256,6 +262,7 @@ def test_record_writes_what_crossed_the_wires(
     assert tlog.recv_match(type="HEARTBEAT", blocking=False) is not None
 
 
+@pytest.mark.realtime
 def test_sensor_dropouts_and_estop_each_stop_with_their_named_reason(
     swagbot_cmd: list[str], tmp_path: Path
 ) -> None:
@@ -289,6 +296,7 @@ def test_sensor_dropouts_and_estop_each_stop_with_their_named_reason(
     assert all(e["time_to_zero_speed_s"] is not None for e in events if e["action"] == "trip")
 
 
+@pytest.mark.realtime
 def test_gnss_loss_slows_and_critical_battery_disarms(
     swagbot_cmd: list[str], tmp_path: Path
 ) -> None:

@@ -9,7 +9,12 @@ import subprocess
 from pathlib import Path
 from typing import Any
 
+import pytest
+
 from .test_bench import bench
+
+#: Every test here drives the bench in wall-clock time (tests/conftest.py, docs/testing.md).
+pytestmark = pytest.mark.realtime
 
 
 def run(swagbot_cmd: list[str], tmp_path: Path, *args: str, timeout_s: float = 150) -> Any:

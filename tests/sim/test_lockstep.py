@@ -63,6 +63,7 @@ def test_the_same_seed_gives_the_same_run() -> None:
     assert other["body"] != first["body"]
 
 
+@pytest.mark.realtime
 def test_bench_and_sim_agree_on_the_metrics_for_the_same_seed(quiet_mission_bench: Any) -> None:
     # Crowd off: agents that react to the robot make two runs diverge chaotically (a 5 ms
     # difference in a stop changes who goes first); the metrics of crowd runs agree only
