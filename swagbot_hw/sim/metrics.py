@@ -600,7 +600,8 @@ class TrialRecorder:
 
         `min_agent_distance_m` is the smallest closest-agent distance of the trial;
         `mean_closest_agent_m` the mean over Fig. 11's samples (the paper's "average minimum
-        distance"); the others are medians over the complete windows.
+        distance"); the others are medians over the complete windows. `partial_windows`
+        counts the windows a goal change cut short (left out of the figures).
         """
         summary = self.summary()
         closest = self.closest_agent_samples_m
@@ -612,6 +613,7 @@ class TrialRecorder:
             "velocity_to_goal_mps": summary.overall.velocity_to_goal_mps.median,
             "path_deviation_m": summary.overall.path_deviation_m.median,
             "windows": summary.windows,
+            "partial_windows": summary.partial_windows_skipped,
             "by_agents_in_vicinity": [b.to_dict() for b in summary.by_agents_in_vicinity],
         }
 

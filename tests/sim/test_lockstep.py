@@ -98,7 +98,12 @@ def test_bench_and_sim_agree_on_the_metrics_for_the_same_seed(quiet_mission_benc
     # pooled energy per metre and the upper quartiles instead.
     b, s = (r["metrics"]["by_agents_in_vicinity"][0] for r in (bench, simulated))
     assert b["agents_in_vicinity_count"] == s["agents_in_vicinity_count"] == 0
-    assert b["windows"] == pytest.approx(s["windows"], abs=3)  # 1 s windows from the first motion
+    # 1 s windows from the first motion, over the same time in motion. A window ends at the
+    # first truth sample 1 s or more after its start: the sim's come on exact 0.1 s steps, the
+    # bench's on its world plant's wall-clock steps, later on a loaded machine, so the bench's
+    # windows run a little over 1 s and fewer fit (CI: 32 against the sim's 36, here 33
+    # against 35); goal changes cut windows short in both (`partial_windows`, left out).
+    assert s["windows"] - 5 <= b["windows"] <= s["windows"] + 2, (b["windows"], s["windows"])
     assert b["pooled_j_per_m_to_goal"] == pytest.approx(s["pooled_j_per_m_to_goal"], rel=0.1)
     assert b["velocity_to_goal_mps"]["q3"] == pytest.approx(
         s["velocity_to_goal_mps"]["q3"], rel=0.05
