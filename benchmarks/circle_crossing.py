@@ -2,6 +2,7 @@
 
     .venv/bin/python benchmarks/circle_crossing.py --seeds 100 --iterations 40
     .venv/bin/python benchmarks/circle_crossing.py --planners mcts_cv --seeds 20 --still
+    .venv/bin/python benchmarks/circle_crossing.py --set planning.local.mcts.collision_margin_m=0.1
 
 Per planner: episodes that reached the goal without a collision, collisions, time to the
 goal, the smallest body-to-agent gap, and the time spent in dynamic mode. `--iterations N`
@@ -26,9 +27,12 @@ from swagbot_hw.sim.circle_crossing import CircleCrossing, run_crossing
 CONFIG = Path(__file__).resolve().parent.parent / "config" / "bench.toml"
 
 
-def _episode(job: tuple[str, int, int | None, float | None, bool, bool]) -> dict[str, object]:
-    name, seed, iterations, budget_s, reacting, failsafe = job
+def _episode(
+    job: tuple[str, int, int | None, float | None, bool, bool, tuple[str, ...]],
+) -> dict[str, object]:
+    name, seed, iterations, budget_s, reacting, failsafe, extra = job
     sets = [f"planning.local.mcts.max_iterations_count={iterations}"] if iterations else []
+    sets += extra
     config = load_config(CONFIG, sets)
     clock = (lambda: 0.0) if iterations else time.perf_counter
     planner = build_local_planner(name, config, clock=clock)
@@ -49,6 +53,9 @@ def main() -> int:
     parser.add_argument("--still", action="store_true", help="agents do not react to the robot")
     parser.add_argument("--failsafe", action="store_true", help="include the fail-safe")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    parser.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE", help="a config override"
+    )
     args = parser.parse_args()
     names = [n for n in args.planners.split(",") if n]
     for name in names:
@@ -59,6 +66,7 @@ def main() -> int:
     print(
         f"circle crossing: {args.seeds} seeds, agents {'still' if args.still else 'reacting'}, "
         f"fail-safe {'on' if args.failsafe else 'off'}, MCTS {search}, {args.workers} workers"
+        + (f", {' '.join(args.set)}" if args.set else "")
     )
     print(
         f"{'planner':>16} {'success':>8} {'collided':>8} {'reached':>8} {'time s':>7} "
@@ -66,7 +74,7 @@ def main() -> int:
     )
     for name in names:
         jobs = [
-            (name, seed, iterations, args.budget_s, not args.still, args.failsafe)
+            (name, seed, iterations, args.budget_s, not args.still, args.failsafe, tuple(args.set))
             for seed in range(args.seeds)
         ]
         with multiprocessing.get_context("spawn").Pool(args.workers) as pool:

@@ -152,6 +152,8 @@ class Controller:
         self._closers: list[tuple[str, Callable[[], None]]] = []
         if self.mission_planner is not None:
             self._closers.append(("planner", self.mission_planner.close))
+        if self.local_planning is not None:
+            self._closers.append(("local planner", self.local_planning.close))
         self.tasks: dict[str, TaskThread] = {}
         for spec in task_table(config):
             self.tasks[spec.name] = self._make_task(spec, steps.get(spec.name), bodies)
@@ -296,10 +298,10 @@ class Controller:
         autopilot = self.autopilot
         if not local_planning_runs(self.config) or autopilot is None or self.swerve is None:
             return None
-        from planning.local.factory import build_local_planner
+        from swagbot_hw.local_planner_runner import make_runner
         from swagbot_hw.local_planning import LocalPlanning
 
-        planner = build_local_planner(self.config.planning.local.planner, self.config)
+        planner = make_runner(self.config, notify=self._tell_operator)
         tracks = self.perception.tracks if self.perception is not None else None
         occupancy = self.perception.occupancy if self.perception is not None else None
         reference = autopilot.reference_path

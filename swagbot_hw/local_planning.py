@@ -9,9 +9,11 @@ on the robot and the bench, and inline at its virtual time in the lock-step simu
 2. picks the local goal 10 m ahead along the route from the robot's projection (§4.3);
 3. asks the mode switcher (Alg. 4, `planning/mode_switcher.py`) for a `Decision` with the
    plan made at the previous step (the planning delay is one step), and publishes it;
-4. when the decision asks for a plan, plans from the state it expects after the delay
-   (`planning.local.planner`: `planning/local/factory.py`); a planner that raises gives a
-   FAILED plan, which the switcher turns into a named stop.
+4. when the decision asks for a plan, asks for one from the state it expects after the
+   delay (`planning.local.planner`: `planning/local/factory.py`), and collects it at the
+   next step: in the controller the planner runs in a worker process
+   (`planning.local.backend`, `swagbot_hw/local_planner_runner.py`), elsewhere inline; a
+   planner that raises gives a FAILED plan, which the switcher turns into a named stop.
 
 The control thread's autopilot reads `latest()` each tick and follows what it names: the
 long-term route at the decision's speed ratio, the latest dynamic plan, or a hold; a
@@ -33,11 +35,11 @@ from typing import Any
 import numpy as np
 
 from control.tracker import PathGeometry
-from planning.local.base import LocalPlan, LocalPlanner, LocalPlanStatus, RobotState
-from planning.local.factory import engages_dynamic_mode
+from planning.local.base import LocalPlan, LocalPlanner, RobotState
 from planning.local.history import AgentHistoryBuffer
 from planning.mode_switcher import Decision, ModeSwitcher
 from swagbot_hw.config import SwagbotConfig
+from swagbot_hw.local_planner_runner import PlannerRunner, PlanRequest, as_runner
 from swagbot_hw.messages import Path, Tracks
 from swagbot_hw.runtime.stats import RollingStats
 
@@ -52,7 +54,7 @@ class LocalPlanning:
 
     Args:
         config: the controller's config.
-        planner: the local planner.
+        planner: the local planner, or a runner that holds it (a bare planner plans inline).
         robot_state: the newest robot state (None before the localiser has a pose).
         tracks: the newest tracks (None without perception).
         occupancy: the newest static map (None without one).
@@ -65,7 +67,7 @@ class LocalPlanning:
     def __init__(
         self,
         config: SwagbotConfig,
-        planner: LocalPlanner,
+        planner: LocalPlanner | PlannerRunner,
         *,
         robot_state: Callable[[], RobotState | None],
         tracks: Callable[[], Tracks | None],
@@ -75,10 +77,10 @@ class LocalPlanning:
         notify: Callable[[str, str], None] | None = None,
     ) -> None:
         self.config = config
-        self.planner = planner
+        self.runner = as_runner(planner)
         self.local = config.planning.local
         self.switcher = ModeSwitcher(
-            config.planning.mode_switcher, dynamic_planner=engages_dynamic_mode(planner)
+            config.planning.mode_switcher, dynamic_planner=self.runner.engages_dynamic_mode
         )
         self.stale_after_s = 3.0 * self.local.step_s
         self._robot_state = robot_state
@@ -101,11 +103,16 @@ class LocalPlanning:
         self.iterations = RollingStats(4096)
         self.planner_errors = 0
         self.steps = 0
+        self._seq = 0
 
     @property
     def name(self) -> str:
         """The planner's name."""
-        return self.planner.name
+        return self.runner.name
+
+    def close(self) -> None:
+        """Stop the planner's worker, if it has one."""
+        self.runner.close()
 
     def latest(self) -> Decision | None:
         """The newest decision (any thread)."""
@@ -116,6 +123,12 @@ class LocalPlanning:
         robot = self._robot_state()
         if robot is None:
             return None
+        # The plan asked for at the previous step: its worker had the step less the time to
+        # observe and hand on (step_s − budget_s) to answer.
+        fresh = self.runner.collect(max(0.0, self.local.step_s - self.local.mcts.budget_s))
+        if fresh is not None:
+            self._plan = fresh
+            self._count(fresh)
         tracks = self._tracks()
         if tracks is not None and tracks is not self._last_tracks:
             self._last_tracks = tracks
@@ -143,7 +156,7 @@ class LocalPlanning:
         if decision.plan_from is not None:
             goal = self._local_goal(robot)
             if goal is not None:
-                self._plan = self._make_plan(decision.plan_from, goal, now_s)
+                self._ask(decision.plan_from, goal, now_s)
         return decision
 
     def _local_goal(self, robot: RobotState) -> tuple[float, float] | None:
@@ -163,21 +176,24 @@ class LocalPlanning:
         ahead = min(projection.s_m + LOCAL_GOAL_AHEAD_M, self._geometry.length_m)
         return self._geometry.point_at(ahead)
 
-    def _make_plan(self, start: RobotState, goal: tuple[float, float], now_s: float) -> LocalPlan:
+    def _ask(self, start: RobotState, goal: tuple[float, float], now_s: float) -> None:
+        self._seq += 1
         agents = self.histories.observations(now_s, self.local.observed_steps, self.local.step_s)
-        try:
-            plan = self.planner.plan(
-                start, agents, self._occupancy(), goal, self.local.mcts.budget_s
-            )
-        except Exception as error:  # a planner bug stops the robot (FAILED), not the loop
-            self.planner_errors += 1
-            log.exception("local planner %s raised", self.planner.name)
-            plan = LocalPlan(
-                np.array([[start.x_m, start.y_m]]),
-                LocalPlanStatus.FAILED,
+        self.runner.submit(
+            PlanRequest(
+                self._seq,
+                start,
+                tuple(agents),
+                self._occupancy(),
+                goal,
+                self.local.mcts.budget_s,
                 self.local.step_s,
-                note=f"{type(error).__name__}: {error}",
             )
+        )
+
+    def _count(self, plan: LocalPlan) -> None:
+        if "exception" in plan.stats:
+            self.planner_errors += 1
         self.plan_statuses[plan.status.value] += 1
         elapsed = plan.stats.get("elapsed_s")
         if isinstance(elapsed, float) and math.isfinite(elapsed):
@@ -185,14 +201,14 @@ class LocalPlanning:
         iterations = plan.stats.get("iterations")
         if isinstance(iterations, int):
             self.iterations.add(float(iterations))
-        return plan
 
     def report(self) -> dict[str, Any]:
         """The report's `local_planning` section."""
         times = self.plan_times.summary_ms()
         return {
             "local_planning": {
-                "planner": self.planner.name,
+                "planner": self.runner.name,
+                "runner": self.runner.report(),
                 "steps": self.steps,
                 "modes": dict(self.modes),
                 "plans": dict(self.plan_statuses),

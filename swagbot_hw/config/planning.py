@@ -202,6 +202,21 @@ class LocalPlannerSettings(Section):
         "wired in, kept as the default until MCTS-GRNN has passed the bench's crowd runs).",
         paper="§4",
     )
+    backend: Literal["process", "inline"] = setting(
+        "process",
+        "Where the planner runs (swagbot_hw/local_planner_runner.py): 'process', a worker "
+        "process of its own, so its Python and torch never hold the control and safety "
+        "loops' interpreter; 'inline', in the local_planner thread (tests, measurements). "
+        "The lock-step simulation always plans inline.",
+    )
+    process_hang_s: float = setting(
+        3.0,
+        "A worker process that holds a plan request this long without answering is killed "
+        "and started again (the mode switcher's plan_timeout_s has stopped the robot by "
+        "then).",
+        gt=0.0,
+        le=600.0,
+    )
     step_s: float = setting(
         0.2,
         "Duration of one planning step (also the planning delay budget).",
