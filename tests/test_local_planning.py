@@ -134,14 +134,23 @@ def test_auto_waits_for_a_decision_drives_on_it_and_stops_on_a_stale_one() -> No
     assert "mode switcher decision" in autopilot.tracker_check(late)[1]
 
 
-def test_the_lockstep_crowd_run_hands_encounters_to_the_planner_without_a_collision() -> None:
-    sim_config = with_overrides(
+DYNAMIC_PLANNERS = ["mcts_cv", "mcts_grnn", "potential_field"]
+
+
+def sim_config(planner: str) -> SwagbotConfig:
+    return with_overrides(
         load_config(CONFIG_DIR / "bench.toml", []),
-        {"planning.local.planner": "mcts_cv", "sim.trial.local_planner_iterations_count": 40},
+        {"planning.local.planner": planner, "sim.trial.local_planner_iterations_count": 40},
     )
-    report = run_sim(sim_config, SimOptions("crowd", 20.0, 1))
+
+
+@pytest.mark.parametrize("planner", DYNAMIC_PLANNERS)
+def test_the_lockstep_crowd_run_hands_encounters_to_the_planner_without_a_collision(
+    planner: str,
+) -> None:
+    report = run_sim(sim_config(planner), SimOptions("crowd", 20.0, 1))
     local = report["local_planning"]
-    assert local["planner"] == "mcts_cv" and local["planner_errors"] == 0
+    assert local["planner"] == planner and local["planner_errors"] == 0
     assert local["modes"].get("dynamic", 0) > 0 and local["plans"].get("ok", 0) > 0
     assert report["tracking"]["followed_ticks"].get("dynamic_plan", 0) > 0
     assert report["collisions"] == 0
@@ -157,3 +166,15 @@ def test_a_plan_becomes_one_tracker_path_and_a_non_finite_plan_holds() -> None:
     assert first.speed_mps == pytest.approx(1.0)
     broken = LocalPlan(np.array([[0.0, 0.0], [np.nan, 0.0]]), LocalPlanStatus.OK, 0.2)
     assert plan_path(broken, now, 1.0) is None  # the autopilot holds
+
+
+@pytest.mark.parametrize("planner", DYNAMIC_PLANNERS)
+def test_the_lockstep_mission_among_the_crowd_reaches_a_waypoint_with_every_planner(
+    planner: str,
+) -> None:
+    report = run_sim(sim_config(planner), SimOptions("mission", 45.0, 1))
+    local = report["local_planning"]
+    assert local["planner_errors"] == 0 and local["modes"].get("dynamic", 0) > 0
+    assert report["world"]["crowd"]["agents"] > 0
+    assert report["collisions"] == 0
+    assert report["mission"]["reached"] >= 1

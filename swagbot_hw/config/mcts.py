@@ -125,9 +125,10 @@ class MctsSettings(Section):
         paper="§4.2",
     )
     collision_margin_m: float = setting(
-        0.0,
+        0.1,
         "A step collides with an agent when the gap between body and agent circles falls to "
-        "this or below during it.",
+        "this or below during it (0.1 m: at 0 the circle crossing had grazes of 0.2-2.4 cm "
+        "where a predicted gap of 0 was planned, BENCHMARKS.md).",
         ge=0.0,
         le=3.0,
     )

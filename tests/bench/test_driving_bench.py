@@ -254,10 +254,59 @@ def test_mission_on_pasture_reaches_its_first_waypoint_and_the_plant_keeps_up(
     assert report["topics"]["lidar_packets"]["rate_hz"] > 300.0
 
 
+def local_planning_worked(report: Any, planner: str, *, followed: bool = True) -> None:
+    """The local planner ran in its worker process, answered, and never failed; with
+    `followed`, AUTO drove on one of its plans."""
+    local = report["local_planning"]
+    assert local["planner"] == planner and local["planner_errors"] == 0
+    runner = local["runner"]
+    assert runner["backend"] == "process" and runner["restarts"] == 0, runner
+    assert runner["requests"] > 0 and runner["answers"] >= runner["requests"] - 1, runner
+    assert sum(local["plans"].values()) == runner["answers"], local
+    if followed:
+        assert local["plans"].get("ok", 0) > 0, local
+        assert report["tracking"]["followed_ticks"].get("dynamic_plan", 0) > 0
+
+
+@pytest.mark.parametrize("planner", ["mcts_cv", "potential_field"])
+def test_crowd_scenario_with_a_local_planner_in_its_process_keeps_people_clear(
+    swagbot_cmd: list[str], tmp_path: Path, planner: str
+) -> None:
+    report = run(
+        swagbot_cmd,
+        tmp_path,
+        "--scenario",
+        "crowd",
+        "--duration",
+        "20",
+        "--set",
+        "camera.enabled=false",
+        "--set",
+        f'planning.local.planner="{planner}"',
+    )
+    local_planning_worked(report, planner)
+    assert report["collisions"] == 0
+    assert report["world"]["crowd"]["min_agent_distance_m"] >= 0.0
+    assert report["tracking"]["progress_m"] > 1.0
+
+
 def test_mission_with_a_crowd_starts_clear_and_never_touches_anyone(
     swagbot_cmd: list[str], tmp_path: Path
 ) -> None:
-    report = run(swagbot_cmd, tmp_path, "--scenario", "mission", "--duration", "30")
+    # The paper's planner, MCTS-GRNN, in its worker process beside the whole controller.
+    report = run(
+        swagbot_cmd,
+        tmp_path,
+        "--scenario",
+        "mission",
+        "--duration",
+        "30",
+        "--set",
+        'planning.local.planner="mcts_grnn"',
+    )
+    # Among 100 people the fail-safe holds the robot most of the time, and a plan may find
+    # every way blocked (one run: 10 plans, all BLOCKED, the robot held): not asserted.
+    local_planning_worked(report, "mcts_grnn", followed=False)
     crowd = report["world"]["crowd"]
     assert crowd["agents"] == 100  # capped by sim.crowd.max_agents_count
     assert report["collisions"] == 0
