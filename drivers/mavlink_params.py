@@ -1,11 +1,13 @@
 """The config as MAVLink parameters: a deterministic mapping to 16-character ids, and the
 server that answers PARAM_REQUEST_LIST / _READ / PARAM_SET.
 
-Which settings: every number and boolean of the config (strings, arrays and enumerations have
-no MAVLink parameter form and are not exposed). Types: float → REAL32, bool → UINT8 (0/1),
-int → INT32 (UINT32 when its range does not fit INT32). Values travel C-cast in the float
-field (ArduPilot's encoding, `MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST`); integers beyond
-±2^24 therefore read back rounded.
+Which settings: every number, boolean and enumeration of the config (strings and arrays have no
+MAVLink parameter form and are not exposed). Types: float → REAL32, bool → UINT8 (0/1),
+int → INT32 (UINT32 when its range does not fit INT32), an enumeration (a `Literal` of
+strings) → INT32 holding the index of its value in the declared order, as ArduPilot exposes
+its enumerations (`swagbot mavlink params` lists the values). Values travel C-cast in the
+float field (ArduPilot's encoding, `MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST`); integers
+beyond ±2^24 therefore read back rounded.
 
 The id of `section.sub.leaf_name_unit` is `PREFIX_LEAF`, built by `param_id`:
 1. PREFIX is `SECTION_PREFIXES[section path]`, or for a section not in the table the first
@@ -189,7 +191,7 @@ def param_id(key_path: str) -> str:
 
 # --- the table -------------------------------------------------------------------------------
 
-Kind = typing.Literal["float", "int", "bool"]
+Kind = typing.Literal["float", "int", "bool", "enum"]
 
 
 @dataclass(frozen=True)
@@ -203,12 +205,25 @@ class ParamSpec:
     mav_type: int
     live: bool
     description: str
+    choices: tuple[str, ...] = ()
+    """An enumeration's values; the parameter is the index of one."""
+
+
+def _choices(field: FieldInfo) -> tuple[str, ...]:
+    annotation = field.annotation
+    if typing.get_origin(annotation) is typing.Literal:
+        values = typing.get_args(annotation)
+        if values and all(isinstance(value, str) for value in values):
+            return tuple(values)
+    return ()
 
 
 def _numeric_kind(field: FieldInfo) -> Kind | None:
     annotation = field.annotation
     while typing.get_origin(annotation) is typing.Annotated:
         annotation = typing.get_args(annotation)[0]
+    if _choices(field):
+        return "enum"
     if annotation is bool:
         return "bool"
     if annotation is int:
@@ -279,6 +294,7 @@ def build_table(model: type[BaseModel]) -> tuple[ParamSpec, ...]:
             "float": int(mavlink.MAV_PARAM_TYPE_REAL32),
             "bool": int(mavlink.MAV_PARAM_TYPE_UINT8),
             "int": _int_type(field) if kind == "int" else 0,
+            "enum": int(mavlink.MAV_PARAM_TYPE_INT32),
         }[kind]
         extra = field.json_schema_extra if isinstance(field.json_schema_extra, dict) else {}
         specs.append(
@@ -290,6 +306,7 @@ def build_table(model: type[BaseModel]) -> tuple[ParamSpec, ...]:
                 mav_type,
                 bool(extra.get("live", False)),
                 field.description or "",
+                _choices(field),
             )
         )
     return tuple(specs)
@@ -354,7 +371,10 @@ class ParameterServer:
 
     def value_of(self, spec: ParamSpec) -> ParamValue:
         """The current value of one parameter, as the float PARAM_VALUE carries."""
-        return ParamValue(spec, float(_get(self.config, spec.key_path)), len(self.specs))
+        value = _get(self.config, spec.key_path)
+        if spec.choices:
+            value = spec.choices.index(value)
+        return ParamValue(spec, float(value), len(self.specs))
 
     def all_values(self) -> list[ParamValue]:
         """Every parameter, in index order (PARAM_REQUEST_LIST)."""
@@ -389,10 +409,11 @@ class ParameterServer:
                 mavlink.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE,
                 f"type {given}, expected {names[spec.mav_type].name}",
             )
-        converted = setting_value(spec.kind, value)
+        converted = setting_value(spec.kind, value, len(spec.choices))
         if isinstance(converted, str):
             return refuse(mavlink.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE, converted)
-        data = _with(self.config.model_dump(mode="python"), spec.key_path, converted)
+        setting = spec.choices[int(converted)] if spec.choices else converted
+        data = _with(self.config.model_dump(mode="python"), spec.key_path, setting)
         try:
             config = self._validate(data)
         except ConfigError as error:
@@ -409,8 +430,9 @@ class ParameterServer:
         self.config = config
 
 
-def setting_value(kind: Kind, value: float) -> float | int | bool | str:
-    """The setting's Python value of a C-cast PARAM_SET value, or why it is not one."""
+def setting_value(kind: Kind, value: float, choices_count: int = 0) -> float | int | bool | str:
+    """The setting's Python value of a C-cast PARAM_SET value (an enumeration's: the index
+    of its value, of `choices_count`), or why it is not one."""
     if not math.isfinite(value):
         return f"{value} is not a finite number"
     if kind == "float":
@@ -422,4 +444,6 @@ def setting_value(kind: Kind, value: float) -> float | int | bool | str:
         if value not in (0.0, 1.0):
             return f"{value:g} is not 0 or 1"
         return value == 1.0
+    if kind == "enum" and not 0 <= value < choices_count:
+        return f"{value:g} is not an index of its {choices_count} values (0-{choices_count - 1})"
     return int(value)

@@ -417,11 +417,19 @@ class Controller:
 
     def _on_config_changed(self, config: SwagbotConfig, key: str) -> Decision:
         """A live PARAM_SET, validated by the link exactly like the file: apply it."""
+        if key == "planning.local.planner" and self.local_planning is None:
+            return Decision.deny(
+                f"no local planner task runs (started with {self.config.planning.local.planner},"
+                f" or AUTO cannot drive): set planning.local.planner to "
+                f"{config.planning.local.planner} in the config and restart"
+            )
         self.config = config
         if key.startswith("safety.gate."):
             self.gate.update_settings(config.safety.gate)
         if key == "control.tracker" and self.autopilot is not None:
             self.autopilot.select_tracker(config.control.tracker)
+        if key == "planning.local.planner" and self.local_planning is not None:
+            self.local_planning.switch_planner(config.planning.local.planner)
         planning = self.autopilot.planning if self.autopilot is not None else None
         if key.startswith("planning.long_term.") and planning is not None:
             planning.config = config  # read when the next mission arrives

@@ -42,7 +42,7 @@ from planning.local.base import (
     RobotState,
 )
 from planning.local.factory import build_local_planner, engages_dynamic_mode
-from swagbot_hw.config import SwagbotConfig
+from swagbot_hw.config import SwagbotConfig, with_overrides
 from swagbot_hw.errors import ConfigError, SwagbotError
 
 log = logging.getLogger(__name__)
@@ -102,6 +102,11 @@ class PlannerRunner(Protocol):
         to the newest request (the process backend: a wait on the pipe, not the GIL)."""
         ...
 
+    def switch(self, name: str) -> None:
+        """Plan with the planner called `name` from now on (the process backend: once its
+        worker has built it; until then, and if it cannot, with the old one)."""
+        ...
+
     def report(self) -> dict[str, Any]:
         """Counters for the report's `local_planning.runner`."""
         ...
@@ -114,8 +119,9 @@ class PlannerRunner(Protocol):
 class InlinePlannerRunner:
     """Plans at submit, in the caller's thread; collect returns that plan once."""
 
-    def __init__(self, planner: LocalPlanner) -> None:
+    def __init__(self, planner: LocalPlanner, config: SwagbotConfig | None = None) -> None:
         self.planner = planner
+        self.config = config
         self.name = planner.name
         self.engages_dynamic_mode = engages_dynamic_mode(planner)
         self._answer: LocalPlan | None = None
@@ -128,6 +134,14 @@ class InlinePlannerRunner:
     def collect(self, wait_s: float = 0.0) -> LocalPlan | None:
         answer, self._answer = self._answer, None
         return answer
+
+    def switch(self, name: str) -> None:
+        """Raises ConfigError (a planner that cannot be built), SwagbotError (no config)."""
+        if self.config is None:
+            raise SwagbotError("this inline runner was given a planner, not a config")
+        self.planner = build_local_planner(name, self.config)
+        self.name = self.planner.name
+        self.engages_dynamic_mode = engages_dynamic_mode(self.planner)
 
     def report(self) -> dict[str, Any]:
         return {"backend": "inline", "requests": self.requests}
@@ -161,6 +175,14 @@ def _worker_main(conn: multiprocessing.connection.Connection, config: SwagbotCon
             return
         if message[0] == "stop":
             return
+        if message[0] == "use":
+            try:
+                planner = build_local_planner(message[1], config)
+            except Exception as error:  # the old planner stays
+                conn.send(("switch_failed", message[1], f"{type(error).__name__}: {error}"))
+            else:
+                conn.send(("ready", planner.name, engages_dynamic_mode(planner)))
+            continue
         request: PlanRequest = message[1]
         plan = solve(planner, request)
         try:
@@ -203,6 +225,8 @@ class ProcessPlannerRunner:
         self.late_answers = 0
         self.dropped_requests = 0
         self.restarts = 0
+        self.switches = 0
+        self._switching = ""
         self.last_restart_reason = ""
         self._last_seq = 0
         self._collected_seq = 0
@@ -241,6 +265,15 @@ class ProcessPlannerRunner:
         with contextlib.suppress(BrokenPipeError, OSError):  # a dead worker: collect restarts it
             self._conn.send(("plan", request))
 
+    def switch(self, name: str) -> None:
+        if self._closed or name == self.name:
+            return
+        self._switching = name
+        # A restarted worker builds the planner now in use.
+        self.config = with_overrides(self.config, {"planning.local.planner": name})
+        with contextlib.suppress(BrokenPipeError, OSError):
+            self._conn.send(("use", name))
+
     def collect(self, wait_s: float = 0.0) -> LocalPlan | None:
         if self._closed:
             return None
@@ -259,10 +292,21 @@ class ProcessPlannerRunner:
                 if message[0] == "plan":
                     newest = self._answer(*message[1:]) or newest
                 elif message[0] == "ready":
+                    previous = self.name
                     _, self.name, self.engages_dynamic_mode = message
                     self._ready = True
                     if self.restarts:
                         log.info("local planner process ready again: %s", self.name)
+                    if self._switching and self.name == self._switching:
+                        self._switching = ""
+                        self.switches += 1
+                        self._notify(f"Local planner now {self.name} (was {previous})", "info")
+                elif message[0] == "switch_failed":
+                    self._switching = ""
+                    self._notify(
+                        f"Local planner stays {self.name}: {message[1]} failed ({message[2]})",
+                        "error",
+                    )
                 elif message[0] == "config_error":
                     if not self.restarts:
                         raise ConfigError(message[1])
@@ -324,6 +368,7 @@ class ProcessPlannerRunner:
             "late_answers": self.late_answers,
             "dropped_requests": self.dropped_requests,
             "restarts": self.restarts,
+            "switches": self.switches,
             **({"last_restart_reason": self.last_restart_reason} if self.restarts else {}),
             **({"error": self.error} if self.error else {}),
         }
@@ -349,7 +394,7 @@ def make_runner(
     """
     if config.planning.local.backend == "process":
         return ProcessPlannerRunner(config, notify=notify)
-    return InlinePlannerRunner(build_local_planner(config.planning.local.planner, config))
+    return InlinePlannerRunner(build_local_planner(config.planning.local.planner, config), config)
 
 
 def as_runner(planner: LocalPlanner | PlannerRunner) -> PlannerRunner:

@@ -114,6 +114,11 @@ class LocalPlanning:
         """Stop the planner's worker, if it has one."""
         self.runner.close()
 
+    def switch_planner(self, name: str) -> None:
+        """Plan with `name` from now on (`planning.local.planner` set live): the runner
+        switches once it has built it; the switcher follows at the next step."""
+        self.runner.switch(name)
+
     def latest(self) -> Decision | None:
         """The newest decision (any thread)."""
         return self._decision
@@ -129,6 +134,7 @@ class LocalPlanning:
         if fresh is not None:
             self._plan = fresh
             self._count(fresh)
+        self.switcher.set_dynamic_planner(self.runner.engages_dynamic_mode)  # after a switch
         tracks = self._tracks()
         if tracks is not None and tracks is not self._last_tracks:
             self._last_tracks = tracks

@@ -6,7 +6,8 @@
   printed once so the ground station can be given the same key. Exit 0 on success, 2 when the
   file exists (without `--force`) or cannot be written.
 - `swagbot mavlink params [--config FILE]` prints the parameter table: id, type, live, config
-  key (the mapping of `drivers.mavlink_params`). Exit 0, or 2 for a bad config.
+  key (the mapping of `drivers.mavlink_params`), and an enumeration's values by index. Exit 0,
+  or 2 for a bad config.
 """
 
 from __future__ import annotations
@@ -79,8 +80,13 @@ def _params(config_path: str | None) -> int:
     print(f"{'index':>5}  {'id':<16}  {'type':<6}  {'live':<4}  {'value':>12}  key")
     for spec in server.specs:
         value = server.value_of(spec).value
+        values = (
+            " (" + ", ".join(f"{i} {choice}" for i, choice in enumerate(spec.choices)) + ")"
+            if spec.choices
+            else ""
+        )
         print(
             f"{spec.index:>5}  {spec.param_id:<16}  {spec.kind:<6}  "
-            f"{'yes' if spec.live else 'no':<4}  {value:>12g}  {spec.key_path}"
+            f"{'yes' if spec.live else 'no':<4}  {value:>12g}  {spec.key_path}{values}"
         )
     return 0

@@ -296,3 +296,16 @@ def test_an_unarmed_robot_never_moves() -> None:
         controller.shutdown()
     assert sent is not None and sent.max_wheel_speed_mps == 0.0
     assert state is not None and state.gate_note == "disarmed"
+
+
+def test_a_live_planner_switch_is_refused_without_a_local_planner_task() -> None:
+    from swagbot_hw.config import with_overrides
+
+    controller = Controller(bench_config())  # failsafe_only: no local planner task
+    assert controller.local_planning is None
+    wanted = with_overrides(controller.config, {"planning.local.planner": "mcts_cv"})
+    decision = controller._on_config_changed(wanted, "planning.local.planner")
+    assert not decision.ok
+    assert "no local planner task runs (started with failsafe_only" in decision.reason
+    assert "set planning.local.planner to mcts_cv in the config and restart" in decision.reason
+    assert controller.config.planning.local.planner == "failsafe_only"  # unchanged

@@ -84,6 +84,7 @@ def test_the_worker_answers_a_request_with_the_planners_plan(runner: ProcessPlan
         "late_answers": 0,
         "dropped_requests": 0,
         "restarts": 0,
+        "switches": 0,
     }
 
 
@@ -176,3 +177,59 @@ def test_local_planning_follows_the_workers_plan_a_step_later(runner: ProcessPla
     assert decision.dynamic_plan is not None
     report = planning.report()["local_planning"]
     assert report["runner"]["backend"] == "process" and report["plans"]["ok"] >= 1
+
+
+def test_the_worker_switches_planner_and_announces_it(runner: ProcessPlannerRunner) -> None:
+    runner.switch("potential_field")
+    runner.submit(request(1))
+    plan = wait_for_plan(runner)  # the switch is handled before the request
+    assert runner.name == "potential_field" and runner.report()["switches"] == 1
+    assert "Local planner now potential_field (was mcts_cv)" in runner.notices  # type: ignore[attr-defined]
+    assert "iterations" not in plan.stats  # not an MCTS plan
+    runner.switch("failsafe_only")
+    runner.submit(request(2))
+    wait_for_plan(runner)
+    assert runner.name == "failsafe_only" and not runner.engages_dynamic_mode
+
+
+def test_a_switch_to_a_planner_that_cannot_be_built_keeps_the_old_one(tmp_path: object) -> None:
+    bad = os.path.join(str(tmp_path), "grnn.pt")
+    with open(bad, "wb") as file:
+        file.write(b"not a model")
+    notices: list[str] = []
+    runner = ProcessPlannerRunner(
+        config(**{"planning.local.grnn.model_file": bad}),
+        notify=lambda text, level: notices.append(text),
+    )
+    try:
+        runner.switch("mcts_grnn")
+        runner.submit(request(1))
+        assert wait_for_plan(runner).stats["iterations"] == 40  # still MCTS-CV
+        assert runner.name == "mcts_cv"
+        assert any(
+            n.startswith("Local planner stays mcts_cv: mcts_grnn failed (ConfigError: ")
+            for n in notices
+        ), notices
+    finally:
+        runner.close()
+
+
+def test_local_planning_switches_its_inline_planner_and_the_switcher_follows() -> None:
+    from swagbot_hw.local_planner_runner import make_runner
+
+    inline = config(**{"planning.local.backend": "inline"})
+    planning = LocalPlanning(
+        inline,
+        make_runner(inline),
+        robot_state=lambda: RobotState(0.0, 0.0, 0.0, 0.0, 1.0, 0.0),
+        tracks=lambda: Tracks(0.0, (Track(7, (5.0, 1.0, 0.0), (0.0, 0.0, 0.0), (1, 1, 1.7), 1.0),)),
+        occupancy=lambda: None,
+        route=lambda: Path(0.0, np.array([[0.0, 0.0], [40.0, 0.0]]), 1.0),
+        failsafe_active=lambda: False,
+    )
+    engaged = planning.step(0.0)
+    assert engaged is not None and engaged.plan_from is not None  # MCTS-CV engages
+    planning.switch_planner("failsafe_only")
+    decision = planning.step(0.2)
+    assert planning.name == "failsafe_only"
+    assert decision is not None and decision.plan_from is None  # nothing to plan with

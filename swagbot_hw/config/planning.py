@@ -199,7 +199,10 @@ class LocalPlannerSettings(Section):
         "failsafe_only",
         "The local planner in AUTO (docs/planners.md): 'failsafe_only' follows the long-term "
         "route and only the fail-safe reacts (the behaviour before the local planners were "
-        "wired in, kept as the default until MCTS-GRNN has passed the bench's crowd runs).",
+        "wired in, kept as the default until MCTS-GRNN has passed the bench's crowd runs). "
+        "Live (MAVLink LOC_PLANNER, the index of the name) between planners when the "
+        "controller started with a dynamic one.",
+        live=True,
         paper="§4",
     )
     backend: Literal["process", "inline"] = setting(

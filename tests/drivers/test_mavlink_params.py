@@ -115,3 +115,24 @@ def test_read_by_index_and_by_id() -> None:
     assert parameters.find("", 0) == first
     assert parameters.find(first.param_id, -1) == first
     assert parameters.find("", len(parameters.specs)) is None
+
+
+def test_an_enumeration_is_the_index_of_its_value_and_a_live_one_is_set_by_index() -> None:
+    parameters = server()
+    spec = parameters.find("LOC_PLANNER", -1)
+    assert spec is not None and spec.kind == "enum" and spec.mav_type == INT32
+    assert spec.choices == ("mcts_grnn", "mcts_cv", "potential_field", "failsafe_only")
+    assert spec.live and parameters.value_of(spec).value == 3.0  # failsafe_only
+    result = parameters.set("LOC_PLANNER", 1.0, INT32)
+    assert result is not None and result.accepted and result.config is not None
+    assert result.config.planning.local.planner == "mcts_cv"
+    assert result.value.value == 1.0
+    refused = parameters.set("LOC_PLANNER", 4.0, INT32)
+    assert refused is not None and not refused.accepted
+    assert refused.error == mavlink.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE
+    assert "4 is not an index of its 4 values (0-3)" in refused.reason
+    assert refused.value.value == 3.0  # the value in force
+    tracker = parameters.find("CTL_TRACKER", -1)
+    assert tracker is not None and tracker.choices == ("pure_pursuit", "rhec")
+    read_only = parameters.set("CTL_TRACKER", 1.0, INT32)
+    assert read_only is not None and read_only.error == mavlink.MAV_PARAM_ERROR_READ_ONLY
