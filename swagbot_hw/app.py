@@ -317,6 +317,18 @@ class Controller:
             notify=self._tell_operator,
         )
         autopilot.local_planning = planning
+        if self.config.planning.mode_switcher.policy_enabled:
+            battery, route = self.battery, autopilot.planning
+
+            def policy(index: int) -> None:
+                sample = battery.latest() if battery is not None else None
+                planning.apply_policy(
+                    index,
+                    sample.state_of_charge_ratio if sample is not None else None,
+                    route.remaining_estimate(index) if route is not None else None,
+                )
+
+            autopilot.on_waypoint_reached = policy
         log.info("local planner: %s", planner.name)
         return planning
 

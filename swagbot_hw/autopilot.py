@@ -30,6 +30,7 @@ import logging
 import math
 import threading
 from collections import Counter
+from collections.abc import Callable
 from typing import Any
 
 from control.swerve import SwerveDrive
@@ -181,6 +182,9 @@ class Autopilot:
             )
         self._active = False
         self.robot_state: RobotState | None = None
+        #: Called with the mission item index of each waypoint reached but the last (the
+        #: controller's planner policy), in the control thread.
+        self.on_waypoint_reached: Callable[[int], None] | None = None
         #: The local planner and mode switcher (`swagbot_hw/local_planning.py`), when the
         #: controller runs one: AUTO follows its decisions.
         self.local_planning: LocalPlanning | None = None
@@ -467,6 +471,8 @@ class Autopilot:
                 else:
                     log.debug("waypoint %d reached", target.index)
                 self.vehicle.waypoint_reached(target.index)
+                if target.index != last and self.on_waypoint_reached is not None:
+                    self.on_waypoint_reached(target.index)
                 current = self.vehicle.status().current_waypoint or 0
 
     def can_replan(self) -> bool:

@@ -119,9 +119,16 @@ class PlannerRunner(Protocol):
 class InlinePlannerRunner:
     """Plans at submit, in the caller's thread; collect returns that plan once."""
 
-    def __init__(self, planner: LocalPlanner, config: SwagbotConfig | None = None) -> None:
+    def __init__(
+        self,
+        planner: LocalPlanner,
+        config: SwagbotConfig | None = None,
+        *,
+        clock: Callable[[], float] = time.perf_counter,
+    ) -> None:
         self.planner = planner
         self.config = config
+        self.clock = clock  # the clock a planner switched to plans on
         self.name = planner.name
         self.engages_dynamic_mode = engages_dynamic_mode(planner)
         self._answer: LocalPlan | None = None
@@ -139,7 +146,7 @@ class InlinePlannerRunner:
         """Raises ConfigError (a planner that cannot be built), SwagbotError (no config)."""
         if self.config is None:
             raise SwagbotError("this inline runner was given a planner, not a config")
-        self.planner = build_local_planner(name, self.config)
+        self.planner = build_local_planner(name, self.config, self.clock)
         self.name = self.planner.name
         self.engages_dynamic_mode = engages_dynamic_mode(self.planner)
 

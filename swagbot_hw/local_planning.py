@@ -20,8 +20,9 @@ long-term route at the decision's speed ratio, the latest dynamic plan, or a hol
 decision older than `stale_after_s` stops it with that reason (`docs/planners.md`).
 Mode changes reach the operator as STATUSTEXT and the report.
 
-Not wired yet (issue 11): weeding at waypoints (the switcher is told no waypoint is ever
-reached, so it never enters WEEDING) and the planner policy's runtime choice.
+With `planning.mode_switcher.policy_enabled`, `apply_policy` chooses the planner at each
+waypoint reached (the autopilot calls it). Not wired yet (issue 11): weeding at waypoints
+(the switcher is told no waypoint is ever reached, so it never enters WEEDING).
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ import numpy as np
 from control.tracker import PathGeometry
 from planning.local.base import LocalPlan, LocalPlanner, RobotState
 from planning.local.history import AgentHistoryBuffer
-from planning.mode_switcher import Decision, ModeSwitcher
+from planning.mode_switcher import Decision, ModeSwitcher, PlannerChoice, choose_planner
 from swagbot_hw.config import SwagbotConfig
 from swagbot_hw.local_planner_runner import PlannerRunner, PlanRequest, as_runner
 from swagbot_hw.messages import Path, Tracks
@@ -104,6 +105,7 @@ class LocalPlanning:
         self.planner_errors = 0
         self.steps = 0
         self._seq = 0
+        self.policy_choices: list[dict[str, Any]] = []
 
     @property
     def name(self) -> str:
@@ -113,6 +115,55 @@ class LocalPlanning:
     def close(self) -> None:
         """Stop the planner's worker, if it has one."""
         self.runner.close()
+
+    def apply_policy(
+        self,
+        waypoint_index: int,
+        state_of_charge_ratio: float | None,
+        remaining: tuple[float, float] | None,
+    ) -> PlannerChoice | None:
+        """The planner policy at a waypoint reached (`planning.mode_switcher.policy_enabled`,
+        docs/mode-switcher.md): choose by the battery, the driven plan's estimate for the
+        rest of the mission (energy J, time s) and the tracked agents within
+        `metrics.agents_radius_m`, and switch when the choice differs. None (and a log line)
+        without a battery reading or an estimate."""
+        if state_of_charge_ratio is None or remaining is None:
+            log.info(
+                "planner policy at waypoint %d: no %s, planner stays %s",
+                waypoint_index,
+                "battery reading" if state_of_charge_ratio is None else "plan estimate",
+                self.name,
+            )
+            return None
+        capacity_j = self.config.robot.battery_capacity_wh * 3600.0
+        robot, tracks = self._robot_state(), self._last_tracks
+        crowd = 0
+        if robot is not None and tracks is not None:
+            radius = self.config.metrics.agents_radius_m
+            crowd = sum(
+                math.hypot(t.position_m[0] - robot.x_m, t.position_m[1] - robot.y_m) <= radius
+                for t in tracks.tracks
+            )
+        choice = choose_planner(
+            self.config.planning.mode_switcher,
+            remaining_energy_j=max(state_of_charge_ratio, 0.0) * capacity_j,
+            needed_energy_j=max(remaining[0], 0.0),
+            reserve_energy_j=capacity_j * self.config.planning.long_term.battery_reserve_ratio,
+            remaining_time_s=math.inf,  # missions carry no deadline
+            needed_time_s=max(remaining[1], 0.0),
+            crowd_agents_count=crowd,
+        )
+        self.policy_choices.append(
+            {"waypoint": waypoint_index, "planner": choice.planner, "reason": choice.reason}
+        )
+        if choice.planner != self.name:
+            self._notify(
+                f"Planner policy at waypoint {waypoint_index}: {choice.reason}: "
+                f"{choice.planner} (was {self.name})",
+                "info",
+            )
+            self.switch_planner(choice.planner)
+        return choice
 
     def switch_planner(self, name: str) -> None:
         """Plan with `name` from now on (`planning.local.planner` set live): the runner
@@ -226,6 +277,7 @@ class LocalPlanning:
                     self.iterations.percentile(50.0) if self.iterations.count else None
                 ),
                 "events": self.events[-200:],
+                "policy_choices": self.policy_choices[-100:],
             }
         }
 

@@ -326,6 +326,18 @@ class MissionPlanning:
         self._awaiting = self._send(mission, pose, remaining, goals, keep_order=True, end="last")
         return self._awaiting.request_id
 
+    def remaining_estimate(self, reached_index: int) -> tuple[float, float] | None:
+        """The driven plan's energy (J) and time (s) for its legs after the one to mission
+        item `reached_index`; None without a plan or when that item is not in it."""
+        plan = self._route_taken
+        if plan is None:
+            return None
+        ends = [leg.to_index for leg in plan.legs]
+        if reached_index not in ends:
+            return None
+        after = plan.legs[ends.index(reached_index) + 1 :]
+        return sum(leg.energy_j for leg in after), sum(leg.time_s for leg in after)
+
     def fresh_route(self) -> MissionPlan | None:
         """A route answered since AUTO took the last one (a replan: OK to switch to, or
         REFUSED to stop for), once."""

@@ -134,9 +134,6 @@ def test_auto_waits_for_a_decision_drives_on_it_and_stops_on_a_stale_one() -> No
     assert "mode switcher decision" in autopilot.tracker_check(late)[1]
 
 
-DYNAMIC_PLANNERS = ["mcts_cv", "mcts_grnn", "potential_field"]
-
-
 def sim_config(planner: str) -> SwagbotConfig:
     return with_overrides(
         load_config(CONFIG_DIR / "bench.toml", []),
@@ -144,7 +141,9 @@ def sim_config(planner: str) -> SwagbotConfig:
     )
 
 
-@pytest.mark.parametrize("planner", DYNAMIC_PLANNERS)
+# MCTS-CV also drives the bench crowd (tests/bench/test_driving_bench.py) and the lock-step
+# crowd mission below.
+@pytest.mark.parametrize("planner", ["mcts_grnn", "potential_field"])
 def test_the_lockstep_crowd_run_hands_encounters_to_the_planner_without_a_collision(
     planner: str,
 ) -> None:
@@ -168,13 +167,54 @@ def test_a_plan_becomes_one_tracker_path_and_a_non_finite_plan_holds() -> None:
     assert plan_path(broken, now, 1.0) is None  # the autopilot holds
 
 
-@pytest.mark.parametrize("planner", DYNAMIC_PLANNERS)
-def test_the_lockstep_mission_among_the_crowd_reaches_a_waypoint_with_every_planner(
-    planner: str,
-) -> None:
+# MCTS-GRNN drives the crowd mission on the bench (tests/bench/test_driving_bench.py).
+@pytest.mark.parametrize("planner", ["mcts_cv", "potential_field"])
+def test_the_lockstep_mission_among_the_crowd_reaches_a_waypoint(planner: str) -> None:
     report = run_sim(sim_config(planner), SimOptions("mission", 45.0, 1))
     local = report["local_planning"]
     assert local["planner_errors"] == 0 and local["modes"].get("dynamic", 0) > 0
     assert report["world"]["crowd"]["agents"] > 0
     assert report["collisions"] == 0
     assert report["mission"]["reached"] >= 1
+
+
+def test_the_planner_policy_switches_at_a_waypoint_by_the_battery_and_the_estimate() -> None:
+    from swagbot_hw.local_planner_runner import InlinePlannerRunner
+
+    inline = config("mcts_cv")
+    planning = LocalPlanning(
+        inline,
+        InlinePlannerRunner(build_local_planner("mcts_cv", inline), inline),
+        robot_state=lambda: RobotState(0.0, 0.0, 0.0, 0.0),
+        tracks=lambda: None,
+        occupancy=lambda: None,
+        route=lambda: ROUTE,
+        failsafe_active=lambda: False,
+    )
+    capacity_j = inline.robot.battery_capacity_wh * 3600.0
+    assert planning.apply_policy(2, None, (1e5, 100.0)) is None  # no battery reading
+    assert planning.apply_policy(2, 0.9, None) is None  # no plan estimate
+    assert planning.name == "mcts_cv"
+    # Tight: 0.25 of the capacity above the 0.2 reserve, against a 0.22 estimate.
+    tight = planning.apply_policy(3, 0.45, (0.22 * capacity_j, 600.0))
+    assert tight is not None and tight.planner == "potential_field"
+    assert "tight, time to spare" in tight.reason and planning.name == "potential_field"
+    at_reserve = planning.apply_policy(4, 0.2, (1e5, 100.0))
+    assert at_reserve is not None and at_reserve.planner == "failsafe_only"
+    assert planning.name == "failsafe_only" and not planning.runner.engages_dynamic_mode
+    report = planning.report()["local_planning"]
+    assert [c["planner"] for c in report["policy_choices"]] == ["potential_field", "failsafe_only"]
+
+
+def test_the_lockstep_mission_applies_the_planner_policy_at_its_first_waypoint() -> None:
+    sets = {
+        "planning.mode_switcher.policy_enabled": True,
+        "sim.crowd.enabled": False,
+    }
+    report = run_sim(with_overrides(sim_config("mcts_cv"), sets), SimOptions("mission", 30.0, 1))
+    assert report["mission"]["reached"] >= 1
+    choices = report["local_planning"]["policy_choices"]
+    # A full battery against a mission of a few percent of it: the paper's planner.
+    assert choices and choices[0]["planner"] == "mcts_grnn", choices
+    assert "healthy" in choices[0]["reason"]
+    assert report["local_planning"]["planner"] == "mcts_grnn"

@@ -357,6 +357,13 @@ class ModeSwitcherSettings(Section):
         ge=1,
         le=1000,
     )
+    policy_enabled: bool = setting(
+        False,
+        "At each waypoint reached (the last excepted), choose the local planner by the policy "
+        "(docs/mode-switcher.md) and switch to it; off: planning.local.planner stays as set. "
+        "Needs a controller started with a dynamic planner and a long-term plan (its energy "
+        "and time estimate for the rest of the mission).",
+    )
 
     def cross_check(self, path: str) -> list[ConfigProblem]:
         """The plan timeout must leave the planner its known delay."""

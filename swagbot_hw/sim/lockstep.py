@@ -54,6 +54,7 @@ from swagbot_hw.bench.plant import Plant
 from swagbot_hw.bench.report_lines import outcome_lines
 from swagbot_hw.bench.world_plant import WorldPlant, add_world_plant
 from swagbot_hw.config import SwagbotConfig, with_overrides
+from swagbot_hw.local_planner_runner import InlinePlannerRunner
 from swagbot_hw.local_planning import LocalPlanning
 from swagbot_hw.messages import (
     MODULE_NAMES,
@@ -237,7 +238,7 @@ class LockstepSim:
 
         planning = LocalPlanning(
             self.config,
-            planner,
+            InlinePlannerRunner(planner, config, clock=_frozen_clock),
             robot_state=lambda: autopilot.robot_state,
             tracks=tracks,
             occupancy=lambda: None,
@@ -245,6 +246,14 @@ class LockstepSim:
             failsafe_active=lambda: latch.held_by(FAILSAFE_SOURCE),
         )
         autopilot.local_planning = planning
+        if config.planning.mode_switcher.policy_enabled:
+            bms, route = self.bms, autopilot.planning
+
+            def policy(index: int) -> None:
+                estimate = route.remaining_estimate(index) if route is not None else None
+                planning.apply_policy(index, bms.state_of_charge_ratio, estimate)
+
+            autopilot.on_waypoint_reached = policy
         return planning
 
     def _utc(self) -> float:

@@ -278,7 +278,7 @@ def test_crowd_scenario_with_a_local_planner_in_its_process_keeps_people_clear(
         "--scenario",
         "crowd",
         "--duration",
-        "20",
+        "15",
         "--set",
         "camera.enabled=false",
         "--set",

@@ -59,10 +59,17 @@ def test_driver_and_emulators_in_two_processes(vcan0: str) -> None:
         swerve = SwerveDrive.from_settings(SETTINGS)
         twist = (0.5, 0.2, 0.2)
         drive(driver, swerve, samples, twist, 3.0)
-        status = latest_status(samples)
-        assert status is not None
-        odometry = swerve.odometry_from_status(status)
-        got = (odometry.twist.vx_mps, odometry.twist.vy_mps, odometry.twist.yaw_rate_radps)
+        # A TCG guest that stalls past the modules' 100 ms command deadline has them stop
+        # (command_timeout) for a moment: one CI run read a zero twist right at 3 s. Keep
+        # driving and read again, for up to 5 s more; a transport bug never matches.
+        for _ in range(10):
+            status = latest_status(samples)
+            assert status is not None
+            odometry = swerve.odometry_from_status(status)
+            got = (odometry.twist.vx_mps, odometry.twist.vy_mps, odometry.twist.yaw_rate_radps)
+            if got == pytest.approx(twist, abs=0.05):
+                break
+            drive(driver, swerve, samples, twist, 0.5)
         assert got == pytest.approx(twist, abs=0.05), odometry
         # Under TCG the guest may miss a 100 ms command deadline now and then (the module
         # then reports command_timeout) or stall a status frame past the 50 ms freshness
