@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import logging
 import math
+import threading
 from collections import Counter
 from collections.abc import Callable
 from typing import Any
@@ -106,6 +107,8 @@ class LocalPlanning:
         self.steps = 0
         self._seq = 0
         self.policy_choices: list[dict[str, Any]] = []
+        self._switch_lock = threading.Lock()
+        self._wanted_planner: str | None = None
 
     @property
     def name(self) -> str:
@@ -166,9 +169,11 @@ class LocalPlanning:
         return choice
 
     def switch_planner(self, name: str) -> None:
-        """Plan with `name` from now on (`planning.local.planner` set live): the runner
-        switches once it has built it; the switcher follows at the next step."""
-        self.runner.switch(name)
+        """Plan with `name` from now on (`planning.local.planner` set live, or the policy):
+        any thread. The planning thread hands it to the runner at its next step (the runner
+        and its pipe are that thread's alone), which switches once it has built it."""
+        with self._switch_lock:
+            self._wanted_planner = name
 
     def latest(self) -> Decision | None:
         """The newest decision (any thread)."""
@@ -181,6 +186,10 @@ class LocalPlanning:
             return None
         # The plan asked for at the previous step: its worker had the step less the time to
         # observe and hand on (step_s − budget_s) to answer.
+        with self._switch_lock:
+            wanted, self._wanted_planner = self._wanted_planner, None
+        if wanted is not None:
+            self.runner.switch(wanted)
         fresh = self.runner.collect(max(0.0, self.local.step_s - self.local.mcts.budget_s))
         if fresh is not None:
             self._plan = fresh

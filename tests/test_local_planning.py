@@ -198,9 +198,13 @@ def test_the_planner_policy_switches_at_a_waypoint_by_the_battery_and_the_estima
     # Tight: 0.25 of the capacity above the 0.2 reserve, against a 0.22 estimate.
     tight = planning.apply_policy(3, 0.45, (0.22 * capacity_j, 600.0))
     assert tight is not None and tight.planner == "potential_field"
-    assert "tight, time to spare" in tight.reason and planning.name == "potential_field"
+    assert "tight, time to spare" in tight.reason
+    assert planning.name == "mcts_cv"  # the planning thread switches, at its next step
+    planning.step(0.0)
+    assert planning.name == "potential_field"
     at_reserve = planning.apply_policy(4, 0.2, (1e5, 100.0))
     assert at_reserve is not None and at_reserve.planner == "failsafe_only"
+    planning.step(0.2)
     assert planning.name == "failsafe_only" and not planning.runner.engages_dynamic_mode
     report = planning.report()["local_planning"]
     assert [c["planner"] for c in report["policy_choices"]] == ["potential_field", "failsafe_only"]
