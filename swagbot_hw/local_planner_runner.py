@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import multiprocessing
 import multiprocessing.connection
 import signal
@@ -261,7 +262,7 @@ class ProcessPlannerRunner:
         child.close()
         self._conn, self._process = parent, process
         self._ready = False
-        self._spawned_s = self.clock()
+        self._ready_s = math.inf  # when the worker said ready: it answers nothing before
 
     def submit(self, request: PlanRequest) -> None:
         if self._closed:
@@ -276,8 +277,7 @@ class ProcessPlannerRunner:
         if self._closed or name == self.name:
             return
         self._switching = name
-        # A restarted worker builds the planner now in use.
-        self.config = with_overrides(self.config, {"planning.local.planner": name})
+        self._ready_s = math.inf  # building a planner (seconds for torch) is not a hang
         with contextlib.suppress(BrokenPipeError, OSError):
             self._conn.send(("use", name))
 
@@ -301,15 +301,20 @@ class ProcessPlannerRunner:
                 elif message[0] == "ready":
                     previous = self.name
                     _, self.name, self.engages_dynamic_mode = message
-                    self._ready = True
+                    self._ready, self._ready_s = True, self.clock()
                     if self.restarts:
                         log.info("local planner process ready again: %s", self.name)
                     if self._switching and self.name == self._switching:
                         self._switching = ""
                         self.switches += 1
+                        # Only a planner built is the one a restarted worker builds.
+                        self.config = with_overrides(
+                            self.config, {"planning.local.planner": self.name}
+                        )
                         self._notify(f"Local planner now {self.name} (was {previous})", "info")
                 elif message[0] == "switch_failed":
                     self._switching = ""
+                    self._ready_s = self.clock()
                     self._notify(
                         f"Local planner stays {self.name}: {message[1]} failed ({message[2]})",
                         "error",
@@ -343,7 +348,9 @@ class ProcessPlannerRunner:
             self._restart(f"local planner process died (exit code {self._process.exitcode})")
             return
         if self._ready and self._sent:
-            waited_s = self.clock() - max(min(self._sent.values()), self._spawned_s)
+            # Timed from the worker's ready: a starting worker (seconds of imports on a
+            # loaded machine) is not a hung one.
+            waited_s = self.clock() - max(min(self._sent.values()), self._ready_s)
             if waited_s > self.hang_s:
                 self._restart(
                     f"local planner process hung: no answer in {waited_s:.1f} s "
@@ -358,6 +365,9 @@ class ProcessPlannerRunner:
         self._kill()
         self._sent.clear()  # the old worker's requests are gone; the next step asks anew
         self._spawn()
+        if self._switching:  # asked of the old worker: ask the new one
+            with contextlib.suppress(BrokenPipeError, OSError):
+                self._conn.send(("use", self._switching))
 
     def _kill(self) -> None:
         with contextlib.suppress(Exception):

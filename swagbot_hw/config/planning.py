@@ -216,7 +216,8 @@ class LocalPlannerSettings(Section):
         3.0,
         "A worker process that holds a plan request this long without answering is killed "
         "and started again (the mode switcher's plan_timeout_s has stopped the robot by "
-        "then).",
+        "then); counted from the worker's ready, so building a planner (at start, after a "
+        "switch) is not a hang.",
         gt=0.0,
         le=600.0,
     )
