@@ -261,7 +261,11 @@ def local_planning_worked(report: Any, planner: str, *, followed: bool = True) -
     assert local["planner"] == planner and local["planner_errors"] == 0
     runner = local["runner"]
     assert runner["backend"] == "process" and runner["restarts"] == 0, runner
-    assert runner["requests"] > 0 and runner["answers"] >= runner["requests"] - 1, runner
+    # Every request answered, or dropped for a newer one by a worker that fell behind, but
+    # for those still in flight at the end: one, or two when the worker runs a step late
+    # (CI, loaded: 48 requests, 46 answers, 19 of them a step late).
+    answered = runner["answers"] + runner["dropped_requests"]
+    assert runner["requests"] > 0 and answered >= runner["requests"] - 2, runner
     assert sum(local["plans"].values()) == runner["answers"], local
     if followed:
         assert local["plans"].get("ok", 0) > 0, local

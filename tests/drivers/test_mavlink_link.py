@@ -443,7 +443,9 @@ def test_commands_without_a_gcs_heartbeat_cannot_arm() -> None:
 
 def test_parameters_set_live_and_refused(tmp_path: Path) -> None:
     with running() as harness:
-        gcs = client(harness.port)
+        # A set is validated against the whole config (20 ms here, 160 ms the first time):
+        # on a loaded CI machine that outlasted the default 0.5 s answer wait once.
+        gcs = client(harness.port, timeout_s=2.0)
         try:
             assert gcs.connect() is not None
             real32 = mavlink.MAV_PARAM_TYPE_REAL32
