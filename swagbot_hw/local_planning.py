@@ -107,6 +107,7 @@ class LocalPlanning:
         self.steps = 0
         self._seq = 0
         self.policy_choices: list[dict[str, Any]] = []
+        self.policy_skips = 0
         self._switch_lock = threading.Lock()
         self._wanted_planner: str | None = None
 
@@ -130,7 +131,12 @@ class LocalPlanning:
         rest of the mission (energy J, time s) and the tracked agents within
         `metrics.agents_radius_m`, and switch when the choice differs. None (and a log line)
         without a battery reading or an estimate."""
+        if state_of_charge_ratio is not None and not math.isfinite(state_of_charge_ratio):
+            state_of_charge_ratio = None  # a malformed BMS value: no reading, counted below
+        if remaining is not None and not all(math.isfinite(v) for v in remaining):
+            remaining = None
         if state_of_charge_ratio is None or remaining is None:
+            self.policy_skips += 1
             log.info(
                 "planner policy at waypoint %d: no %s, planner stays %s",
                 waypoint_index,
@@ -287,6 +293,7 @@ class LocalPlanning:
                 ),
                 "events": self.events[-200:],
                 "policy_choices": self.policy_choices[-100:],
+                "policy_skips": self.policy_skips,
             }
         }
 

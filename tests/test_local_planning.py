@@ -194,6 +194,11 @@ def test_the_planner_policy_switches_at_a_waypoint_by_the_battery_and_the_estima
     capacity_j = inline.robot.battery_capacity_wh * 3600.0
     assert planning.apply_policy(2, None, (1e5, 100.0)) is None  # no battery reading
     assert planning.apply_policy(2, 0.9, None) is None  # no plan estimate
+    # Bad input from the BMS or the plan is no reading, never an exception in the control
+    # thread that calls this.
+    assert planning.apply_policy(2, float("nan"), (1e5, 100.0)) is None
+    assert planning.apply_policy(2, 0.9, (float("inf"), 100.0)) is None
+    assert planning.policy_skips == 4
     assert planning.name == "mcts_cv"
     # Tight: 0.25 of the capacity above the 0.2 reserve, against a 0.22 estimate.
     tight = planning.apply_policy(3, 0.45, (0.22 * capacity_j, 600.0))
